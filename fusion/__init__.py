@@ -1,0 +1,1 @@
+"""GTSAM iSAM2 fusion of PureACL priors, odometry and GPS."""

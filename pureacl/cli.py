@@ -1,0 +1,57 @@
+"""The ``pureacl`` console script: a thin dispatcher over importable functions.
+
+Each subcommand lives in its own module, which defines ``configure(parser)`` and
+``run(args) -> int``. Modules are imported only when their subcommand runs, so
+``pureacl --help`` stays fast and light.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "info": ("pureacl.info", "versions, torch device and search paths"),
+    "sim": ("pureacl.sim.cli", "generate a procedural cross-view world and drives"),
+    "train": ("pureacl.train.cli_train", "train PureACL on a dataset"),
+    "eval": ("pureacl.train.cli_eval", "evaluate PureACL with the paper's metrics"),
+    "localize": ("pureacl.model.cli", "localize one frame of a dataset and plot it"),
+    "drift": ("fusion.cli_drift", "drift-reduction experiment on one drive"),
+    "smooth": ("fusion.cli_smooth", "offline batch smoothing of a measurement log"),
+    "serve": ("service.cli_serve", "run the zenoh localization service"),
+    "replay": ("service.cli_replay", "publish a recorded or simulated drive over zenoh"),
+    "echo": ("service.cli_echo", "subscribe to fused poses, print or record them"),
+    "demo": ("pureacl.demo", "the whole system end to end on a small unseen town"),
+}
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Top-level parser; only ``command``'s module is imported and configured."""
+    parser = argparse.ArgumentParser(prog="pureacl", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        if name == command:
+            importlib.import_module(module).configure(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command is not None and command not in COMMANDS:
+        print(f"pureacl: unknown command {command!r}; choose from {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 0
+    module = importlib.import_module(COMMANDS[args.command][0])
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The zenoh localization service."""
