@@ -20,7 +20,15 @@ from pureacl.geometry import (
 from pureacl.geometry.camera import Camera as _Camera
 from pureacl.geometry.geodesy import global_px_to_latlon, latlon_to_global_px
 
-torch.set_default_dtype(torch.float64)
+
+
+@pytest.fixture(autouse=True)
+def _float64():
+    """Geometry checks run in float64; restore the default afterwards."""
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    yield
+    torch.set_default_dtype(old)
 
 
 def rand_poses(n, gen):
