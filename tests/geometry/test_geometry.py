@@ -21,7 +21,6 @@ from pureacl.geometry.camera import Camera as _Camera
 from pureacl.geometry.geodesy import global_px_to_latlon, latlon_to_global_px
 
 
-
 @pytest.fixture(autouse=True)
 def _float64():
     """Geometry checks run in float64; restore the default afterwards."""
