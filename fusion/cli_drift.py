@@ -1,0 +1,72 @@
+"""``pureacl drift``: the drift-reduction experiment on one drive (table, JSON, PNGs)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from pureacl.config import load_config
+
+from .drift import drift_conf, run_drift
+from .drive import find_drive, read_drive
+from .plots import plot_errors, plot_trajectories
+
+METHODS = ["odometry", "gps_odometry", "visual", "fused_online", "fused_offline"]
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--dataset", required=True, help="dataset root, its logs/ folder or one drive folder")
+    parser.add_argument("--drive", default=None, help="drive name under logs/ (default: the first)")
+    parser.add_argument("--json", default=None, help="write {method: {ate_rmse, rpe_100m, max}} here")
+    parser.add_argument("--visual", choices=["simulated", "model"], default="simulated",
+                        help="simulated PureACL results, or the real model (needs pureacl.model)")
+    parser.add_argument("--outlier-share", type=float, default=None,
+                        help="share of PureACL results replaced by outliers")
+    parser.add_argument("--out", default=None,
+                        help="folder for the table and PNGs (default: next to --json or ./drift)")
+    parser.add_argument("--config", default=None, help="YAML overriding fusion.drift.drift_conf")
+    parser.add_argument("overrides", nargs="*", help="key=value config overrides, e.g. engine.mode=fixed_lag")
+
+
+def _format_table(table: dict, nees: dict, stats: dict) -> str:
+    lines = ["| method | ATE RMSE (m) | RPE / 100 m (m) | max (m) | coverage |", "| --- | --- | --- | --- | --- |"]
+    for m in METHODS:
+        r = table[m]
+        lines.append(f"| {m} | {r['ate_rmse']:.3f} | {r['rpe_100m']:.3f} | {r['max']:.3f} | {r['coverage']:.3f} |")
+    on = stats["online"]
+    lines += ["", f"drive: {stats['distance_m']:.0f} m, {stats['frames']} frames; outliers planted: "
+              f"{stats['outliers_planted']}; visual rejected online: {on.get('visual_rejected', 0)}; "
+              f"gps rejected online: {on.get('gps_rejected', 0)}; "
+              f"re-admitted offline: {stats['offline']['readmitted']}",
+              f"NEES (fused online, 3 dof): mean {nees['mean']:.2f} (independent-sample 95% bounds "
+              f"[{nees['mean_lo']:.2f}, {nees['mean_hi']:.2f}]); share of frames inside the per-frame 95% bounds "
+              f"[{nees['frame_lo']:.2f}, {nees['frame_hi']:.2f}]: {nees['share_inside']:.3f}"]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    conf = load_config(drift_conf, args.config, args.overrides)
+    if args.outlier_share is not None:
+        conf["visual"]["outlier_share"] = args.outlier_share
+    drive = read_drive(find_drive(args.dataset, args.drive))
+    visual = None
+    if args.visual == "model":
+        from .model_visual import model_visual  # optional: needs pureacl.model and the drive's frames
+
+        visual = model_visual(drive)
+    res = run_drift(drive, conf, visual)
+    out = Path(args.out) if args.out else (Path(args.json).parent if args.json else Path("drift"))
+    out.mkdir(parents=True, exist_ok=True)
+    text = _format_table(res.table, res.nees, res.stats)
+    print(text)
+    (out / f"{drive.name}_table.md").write_text(text + "\n")
+    sat = plot_trajectories(out / f"{drive.name}_trajectories.png", drive, res.gt, res.traj)
+    plot_errors(out / f"{drive.name}_errors.png", res.stamps, res.gt, res.traj)
+    print(f"wrote {out}/{drive.name}_{{table.md,trajectories.png,errors.png}} (satellite map: {sat})")
+    if args.json:
+        payload = {m: {k: res.table[m][k] for k in ("ate_rmse", "rpe_100m", "max")} for m in METHODS}
+        Path(args.json).write_text(json.dumps(payload, indent=1))
+        detail = {"table": res.table, "nees": res.nees, "stats": res.stats, "conf": conf}
+        Path(args.json).with_suffix(".detail.json").write_text(json.dumps(detail, indent=1, default=str))
+    return 0

@@ -1,0 +1,35 @@
+"""``pureacl smooth LOG --out traj.tum [--kitti OUT]``: batch LM over a whole measurement log."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from pureacl.config import load_config, merge_strict
+from pureacl.geometry import GeoOrigin
+
+from .engine import default_conf
+from .smoother import read_log, smooth_log, write_kitti, write_tum
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", help="JSON-lines measurement log (docs/CONTRACTS.md 'Measurement log')")
+    parser.add_argument("--out", required=True, help="TUM trajectory to write (stamp x y z qx qy qz qw)")
+    parser.add_argument("--kitti", default=None, help="also write KITTI 3x4 poses here")
+    parser.add_argument("--no-regate", action="store_true", help="do not re-test online-rejected measurements")
+    parser.add_argument("--config", default=None, help="YAML overriding fusion.engine.default_conf")
+    parser.add_argument("overrides", nargs="*", help="key=value engine overrides")
+
+
+def run(args: argparse.Namespace) -> int:
+    header, records = read_log(args.log)
+    base = merge_strict(default_conf, header.get("conf") or {})   # the online run's settings, if logged
+    conf = load_config(base, args.config, args.overrides)
+    origin = GeoOrigin(**header["origin"])
+    stamps, poses, info = smooth_log(records, origin, conf, regate=not args.no_regate)
+    write_tum(args.out, stamps, poses)
+    if args.kitti:
+        write_kitti(args.kitti, poses)
+    print(json.dumps({k: v for k, v in info.items() if k != "online_stats"}), flush=True)
+    print(f"wrote {len(stamps)} poses to {args.out}" + (f" and {args.kitti}" if args.kitti else ""))
+    return 0

@@ -1,0 +1,175 @@
+"""Drift-reduction experiment on one drive: odometry, GPS + odometry, PureACL only, fused online, fused offline.
+
+PureACL measurements are either simulated (the ground truth perturbed by a vehicle-frame
+covariance, with a share of outliers 5-20 m off) or produced by ``pureacl.model.localize``
+(optional: needs the model package, the drive's frames and tiles). Events are replayed in
+arrival order; a PureACL result arrives ``visual.delay_s`` after its image.
+"""
+
+from __future__ import annotations
+
+import copy
+import heapq
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from pureacl.config import merge_strict
+from pureacl.geometry import Pose2
+
+from . import factors as F
+from .adapter import G_body2map, geodetic_from_enu
+from .drive import Drive
+from .engine import FusionEngine, default_conf
+from .metrics import nees, summary
+from .smoother import smooth_log
+
+__all__ = ["drift_conf", "simulate_visual", "run_drift", "DriftResult", "dead_reckon"]
+
+drift_conf: dict = {
+    "visual": {"mode": "simulated", "sigma_lat": 0.3, "sigma_long": 0.5, "sigma_yaw_deg": 1.0,
+               "outlier_share": 0.0, "outlier_min_m": 5.0, "outlier_max_m": 20.0, "outlier_yaw_deg": 10.0,
+               "every": 1, "delay_s": 0.3, "seed": 1},
+    "engine": {},        # overrides of fusion.engine.default_conf
+    "rpe_m": 100.0,
+}
+
+
+@dataclass
+class DriftResult:
+    """Per-method trajectories (frame-aligned with the ground truth) and the metric table."""
+
+    gt: np.ndarray                        # [K, 3]
+    stamps: np.ndarray                    # [K]
+    traj: dict[str, np.ndarray]           # method -> [K, 3] (NaN rows where no estimate)
+    table: dict[str, dict[str, float]]    # method -> {ate_rmse, rpe_100m, max, coverage}
+    nees: dict[str, float]
+    stats: dict
+
+
+def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
+    """PureACL-like results: [{key, pose [3], cov_map [3,3], converged, outlier}] for every ``every``-th frame."""
+    rng = np.random.default_rng(conf["seed"])
+    sig = np.array([conf["sigma_long"], conf["sigma_lat"], np.radians(conf["sigma_yaw_deg"])])
+    cov_body = np.diag(sig**2)
+    out = []
+    for k in range(0, len(drive.gt_pose), conf["every"]):
+        gt = drive.gt_pose[k]
+        n = rng.normal(0.0, sig)
+        outlier = rng.random() < conf["outlier_share"]
+        if outlier:
+            r, a = rng.uniform(conf["outlier_min_m"], conf["outlier_max_m"]), rng.uniform(-np.pi, np.pi)
+            n = n + np.array([r * np.cos(a), r * np.sin(a), np.radians(rng.uniform(-1, 1) * conf["outlier_yaw_deg"])])
+        G = G_body2map(gt[2])
+        z = gt + G @ n
+        out.append({"key": k, "pose": z, "cov_map": G_body2map(z[2]) @ cov_body @ G_body2map(z[2]).T,
+                    "converged": True, "outlier": bool(outlier)})
+    return out
+
+
+def dead_reckon(drive: Drive, conf: dict) -> np.ndarray:
+    """Odometry only from the true first pose: [K, 3]."""
+    samples = [F.OdomSample(*row) for row in drive.odom]
+    x = [drive.gt_pose[0].copy()]
+    T = gtsam.Pose2(*drive.gt_pose[0])
+    for k in range(1, len(drive.gt_stamp)):
+        delta, _, _ = F.integrate_odometry(samples, drive.gt_stamp[k - 1], drive.gt_stamp[k], conf)
+        T = T.compose(delta)
+        x.append(np.array([T.x(), T.y(), T.theta()]))
+    return np.array(x)
+
+
+def _events(drive: Drive, visual: list[dict] | None, delay: float) -> list[tuple]:
+    """(arrival time, order, kind, payload) sorted: odometry before frames before fixes at equal times."""
+    ev = [(r[0], 0, i, "odom", r) for i, r in enumerate(drive.odom)]
+    ev += [(t, 1, k, "frame", float(t)) for k, t in enumerate(drive.gt_stamp)]
+    ev += [(r[0], 2, i, "gps", r) for i, r in enumerate(drive.gps)]
+    for i, m in enumerate(visual or []):
+        ev.append((drive.gt_stamp[m["key"]] + delay, 3, i, "visual", m))
+    heapq.heapify(ev)
+    return [heapq.heappop(ev) for _ in range(len(ev))]
+
+
+def run_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay: float
+               ) -> tuple[np.ndarray, np.ndarray, FusionEngine]:
+    """Replay; the online estimate of frame k is read once the clock passes ``t_k + delay``."""
+    eng = FusionEngine(engine_conf, drive.origin)
+    K = len(drive.gt_stamp)
+    est, cov = np.full((K, 3), np.nan), np.full((K, 3, 3), np.nan)
+    nxt = 0
+    for t, _, _, kind, p in _events(drive, visual, delay):
+        while nxt < K and drive.gt_stamp[nxt] + delay < t and nxt < len(eng.stamps):
+            _read(eng, nxt, est, cov)
+            nxt += 1
+        _feed(eng, kind, p)
+    for k in range(nxt, min(K, len(eng.stamps))):
+        _read(eng, k, est, cov)
+    return est, cov, eng
+
+
+def _read(eng: FusionEngine, k: int, est: np.ndarray, cov: np.ndarray) -> None:
+    r = eng.estimate(k)
+    if r is not None:
+        est[k], cov[k] = r[0].numpy(), r[1]
+
+
+def _feed(eng: FusionEngine, kind: str, p) -> None:
+    if kind == "odom":
+        eng.add_odometry(p[0], p[1], p[2], p[3], p[4])
+    elif kind == "frame":
+        eng.add_frame(p)
+    elif kind == "gps":
+        eng.add_gps(p[0], p[1], p[2], [[p[3], p[4]], [p[4], p[5]]])
+    else:
+        eng.add_visual(int(p["key"]), Pose2.from_xyyaw(*p["pose"]), p["cov_map"], p["converged"])
+
+
+def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float]:
+    ok = ~np.isnan(est[:, 0])
+    if ok.sum() < 2:
+        return {"ate_rmse": float("nan"), "rpe_100m": float("nan"), "max": float("nan"), "coverage": 0.0}
+    fill = est.copy()
+    row = summary(gt[ok], fill[ok], rpe_m)
+    row["coverage"] = float(ok.mean())
+    return row
+
+
+def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None = None) -> DriftResult:
+    """All five methods on one drive. ``visual`` overrides the simulated PureACL results."""
+    conf = merge_strict(drift_conf, conf or {})
+    vc = conf["visual"]
+    visual = simulate_visual(drive, vc) if visual is None else visual
+    gt = drive.gt_pose
+    traj = {"odometry": dead_reckon(drive, _engine_conf(conf)["odometry"])}
+    traj["gps_odometry"], _, _ = _online(drive, None, conf)
+    vis = np.full_like(gt, np.nan)
+    for m in visual:
+        vis[m["key"]] = m["pose"]
+    traj["visual"] = vis
+    traj["fused_online"], cov, eng = _online(drive, visual, conf)
+    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
+    off = np.full_like(gt, np.nan)
+    idx = np.searchsorted(drive.gt_stamp, s)
+    off[idx] = poses
+    traj["fused_offline"] = off
+    table = {m: _table_row(gt, e, conf["rpe_m"]) for m, e in traj.items()}
+    ok = ~np.isnan(traj["fused_online"][:, 0])
+    n = nees(gt[ok], traj["fused_online"][ok], cov[ok])
+    planted = int(sum(m.get("outlier", False) for m in visual))
+    stats = {"online": eng.stats(), "offline": info, "outliers_planted": planted,
+             "distance_m": float(drive.path_length()[-1]), "frames": int(len(gt))}
+    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)
+
+
+def _engine_conf(conf: dict) -> dict:
+    return merge_strict(default_conf, conf["engine"])
+
+
+def _online(drive: Drive, visual, conf: dict):
+    return run_online(drive, visual, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
+
+
+def to_geodetic(origin, traj: np.ndarray) -> np.ndarray:
+    """[K, 2] (lat, lon) of a trajectory (for maps)."""
+    return np.array([geodetic_from_enu(origin, x, y) for x, y in traj[:, :2]])

@@ -1,0 +1,564 @@
+"""Online fusion of PureACL priors, odometry and GPS in an iSAM2 factor graph.
+
+One ``gtsam.Pose2`` per camera frame (key ``X(index)``) in the local ENU map of a
+:class:`GeoOrigin`. Frames are chained by integrated odometry (``BetweenFactorPose2``);
+PureACL results are ``PriorFactorPose2`` on their *own* frame (however late they arrive);
+GPS fixes are ``PoseTranslationPrior2D`` on the nearest frame. Every absolute measurement is
+gated (squared Mahalanobis distance of its innovation against the predicted marginal,
+chi-square threshold) and, once accepted, enters with a robust kernel.
+
+Start-up: frames are dead-reckoned until either PureACL results agree with each other or GPS
+fixes span ``startup.min_span_m`` (yaw from a 2-D Procrustes fit of GPS to dead reckoning).
+Kidnapping: ``kidnap.consecutive`` gate rejections in a row spanning ``kidnap.min_time_s``
+re-initialise a new segment from the rejected measurements. A long GPS outage needs nothing
+special: odometry carries the estimate and its covariance grows, so the gate widens.
+
+Order independence: the factors a measurement produces depend only on the measurement and
+the frame stamps, so :meth:`FusionEngine.smooth` (batch LM over all stored factors) returns
+the same estimate whatever the arrival order, provided the same gate decisions.
+"""
+
+from __future__ import annotations
+
+import bisect
+import copy
+import json
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from pureacl.config import merge_strict
+from pureacl.geometry import GeoOrigin, Pose2
+
+from . import factors as F
+from .adapter import cov_body_to_map, cov_map_to_body, enu_from_geodetic, frame_key, from_gtsam, to_gtsam
+from .backend import Backend
+
+__all__ = ["FusionEngine", "GateResult", "default_conf"]
+
+default_conf: dict = {
+    "mode": "full",                     # "full" (iSAM2 over the whole drive) or "fixed_lag"
+    "lag_s": 10.0,                      # fixed-lag window, seconds
+    "record": True,                     # keep the measurement log in memory (to_log / write_log)
+    "store_graph": True,                # keep every factor for smooth() (full mode)
+    "odom_keep_s": 2.0,                 # odometry history kept behind the newest frame (predict)
+    "isam2": {"relinearize_threshold": 0.01, "relinearize_skip": 1, "factorization": "CHOLESKY"},
+    "odometry": {
+        "var_scale": 1.0,               # multiplies the readings' own variances
+        "rel_sigma_v": 0.02,            # slowly varying speed-scale error (fraction)
+        "sigma_w_bias": 0.002,          # slowly varying gyro bias, rad/s
+        "corr_time": 1.0,               # seconds: how long those errors stay correlated
+        "lateral_sigma": 0.02,          # slip, m per sqrt(m)
+        "yaw_sigma_per_m": 0.0005,      # rad per sqrt(m)
+        "min_var": 1e-10,
+        "no_odom_sigma": [2.0, 0.3],    # m/s, rad/s per sqrt(s) when no odometry covers a gap
+    },
+    "visual": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
+               "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005},
+    "gps": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
+            "max_dt": 0.1},
+    "startup": {"min_span_m": 15.0, "min_fixes": 5, "pos_sigma": 5.0, "yaw_sigma": 0.3,
+                "min_visual_support": 2, "visual_cov_scale": 4.0},
+    "kidnap": {"consecutive": 20, "min_time_s": 2.0},
+}
+
+
+@dataclass
+class GateResult:
+    """Decision on one absolute measurement (never silently dropped)."""
+
+    accepted: bool
+    mahalanobis: float      # squared Mahalanobis distance of the innovation (chi-square statistic)
+    threshold: float        # chi-square gate it was compared with
+    reason: str             # ok | inflated | pending | gate | not_converged | too_late | unknown_frame | no_frame
+    kind: str               # "gps" | "visual"
+    key: int | None
+    stamp: float
+
+
+@dataclass
+class _Meas:
+    """A measurement waiting for a decision (start-up buffer, kidnap window)."""
+
+    kind: str
+    key: int
+    stamp: float
+    z: object               # gtsam.Pose2 (visual) or np.ndarray [2] (gps)
+    cov: np.ndarray         # [3,3] map axes (visual) or [2,2] ENU (gps)
+    reason: str = "ok"
+    extra: dict = field(default_factory=dict)
+
+
+class FusionEngine:
+    """Online iSAM2 fusion; see the module docstring and docs/CONTRACTS.md "Fusion API"."""
+
+    def __init__(self, conf: dict | None, origin: GeoOrigin):
+        self.conf = merge_strict(default_conf, conf or {})
+        self.origin = origin
+        self.stamps: list[float] = []
+        self._speed: list[float] = []              # held odometry speed at each frame (m/s)
+        self._odom: list[F.OdomSample] = []
+        self._between: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}
+        self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._decisions: list[GateResult] = []
+        self._counts: Counter = Counter()
+        self._log: list[dict] = [] if self.conf["record"] else None
+        self._frozen: dict[int, np.ndarray] = {}   # final estimates of frames that left the solver
+        self._rejected: list[_Meas] = []           # gate rejections (offline re-gating)
+        self._reset_segment(0)
+        self._header()
+
+    # segments ------------------------------------------------------------------------------
+    def _reset_segment(self, start: int) -> None:
+        self.seg_start = start
+        self.initialized = False
+        self.backend = Backend(self.conf)
+        self._buffer: list[_Meas] = []
+        self._recent: list[_Meas] = []
+        self._graph = gtsam.NonlinearFactorGraph()
+        self._graph_kinds: list[str] = []
+        self._last_key = start - 1           # last frame inside the solver
+        self._freeze_next = start            # fixed lag: first frame whose estimate is not frozen yet
+
+    def _header(self) -> None:
+        if self._log is not None:
+            self._log.append({"type": "header", "version": 1, "origin": self.origin.to_dict(),
+                              "conf": copy.deepcopy(self.conf)})
+
+    def _record(self, rec: dict) -> None:
+        if self._log is not None:
+            self._log.append(rec)
+
+    # inputs --------------------------------------------------------------------------------
+    def add_frame(self, stamp: float) -> int:
+        """Register a camera frame; returns its integer key. Stamps must increase strictly."""
+        stamp = float(stamp)
+        if self.stamps and stamp <= self.stamps[-1]:
+            raise ValueError(f"frame stamp {stamp} does not increase (last {self.stamps[-1]})")
+        key = len(self.stamps)
+        self.stamps.append(stamp)
+        held = [o for o in self._odom if o.stamp <= stamp]
+        self._speed.append(abs(held[-1].v) if held else 0.0)
+        self._counts["frames"] += 1
+        self._record({"type": "frame", "stamp": stamp, "key": key})
+        if key > self.seg_start:
+            delta, cov, _ = F.integrate_odometry(self._odom, self.stamps[key - 1], stamp, self.conf["odometry"])
+            self._between[key] = (delta, cov)
+        if self.initialized:
+            self._commit_frame(key)
+        else:
+            self._try_initialize()
+        self._resolve_pending_gps()
+        self._prune_odometry()
+        return key
+
+    def add_odometry(self, stamp: float, v: float, yaw_rate: float, var_v: float, var_w: float) -> None:
+        """Body forward speed (m/s) and yaw rate (rad/s) with variances, held until the next reading."""
+        stamp = float(stamp)
+        self._record({"type": "odom", "stamp": stamp, "v": float(v), "yaw_rate": float(yaw_rate),
+                      "var_v": float(var_v), "var_w": float(var_w)})
+        late = (self._odom and stamp < self._odom[-1].stamp) or (self.stamps and stamp < self.stamps[-1])
+        if late:
+            self._counts["odom_late"] += 1      # cannot change committed odometry; counted, not used
+            return
+        self._counts["odometry"] += 1
+        self._odom.append(F.OdomSample(stamp, float(v), float(yaw_rate), float(var_v), float(var_w)))
+
+    def add_gps(self, stamp: float, lat: float, lon: float, cov_enu) -> GateResult:
+        """A GNSS fix (degrees) with its ENU covariance [2, 2] m²; attaches to the nearest frame."""
+        stamp = float(stamp)
+        cov = np.asarray(cov_enu, float).reshape(2, 2)
+        self._record({"type": "gps", "stamp": stamp, "lat": float(lat), "lon": float(lon), "cov": cov.tolist()})
+        self._counts["gps_received"] += 1
+        p = enu_from_geodetic(self.origin, lat, lon)
+        if not self.stamps or stamp > self.stamps[-1]:
+            self._pending_gps.append((stamp, p, cov))
+            return GateResult(False, float("nan"), float("nan"), "pending", "gps", None, stamp)
+        return self._attach_gps(stamp, p, cov)
+
+    def add_visual(self, frame: int | float, pose_map: Pose2, cov_map, converged: bool,
+                   quality: dict | None = None) -> GateResult:
+        """A PureACL result for the frame with this key (int) or image stamp (float).
+
+        Args:
+            pose_map: ``Pose2 []`` T_body2map. cov_map: [3, 3] (x, y, yaw) in map axes.
+        """
+        key = self._resolve_key(frame)
+        z = to_gtsam(pose_map)
+        cov = np.asarray(cov_map, float).reshape(3, 3)
+        stamp = self.stamps[key] if key is not None else float(frame)
+        self._record({"type": "visual", "stamp": stamp, "key": key, "pose": [z.x(), z.y(), z.theta()],
+                      "cov_map": cov.tolist(), "converged": bool(converged), "quality": _plain(quality or {})})
+        cov = cov * self.conf["visual"]["cov_scale"]
+        self._counts["visual_received"] += 1
+        if key is None:
+            return self._decide(False, np.nan, np.nan, "unknown_frame", "visual", None, stamp)
+        reason = "ok"
+        if not converged:
+            if self.conf["visual"]["nonconverged"] == "reject":
+                return self._decide(False, np.nan, np.nan, "not_converged", "visual", key, stamp)
+            cov, reason = cov * self.conf["visual"]["inflate"], "inflated"
+        m = _Meas("visual", key, stamp, z, cov, reason)
+        return self._submit(m)
+
+    # decisions -----------------------------------------------------------------------------
+    def _decide(self, accepted: bool, d2: float, thr: float, reason: str, kind: str, key, stamp) -> GateResult:
+        r = GateResult(bool(accepted), float(d2), float(thr), reason, kind, key, float(stamp))
+        self._counts[f"{kind}_{'accepted' if accepted else 'rejected'}"] += 1
+        self._counts[f"{kind}_{reason}"] += 1
+        self._decisions.append(r)
+        return r
+
+    def _submit(self, m: _Meas) -> GateResult:
+        if not self.initialized or m.key < self.seg_start:
+            if m.key < self.seg_start:
+                return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp)
+            self._buffer.append(m)
+            self._try_initialize()
+            return GateResult(False, float("nan"), float("nan"), "pending", m.kind, m.key, m.stamp)
+        return self._process(m)
+
+    def _process(self, m: _Meas) -> GateResult:
+        """Gate one measurement against the predicted marginal of its frame, then add it."""
+        if m.key > self._last_key or not self.backend.alive(self.stamps[m.key]):
+            return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp)
+        d2, thr = self._gate_stat(m)
+        sub = self.conf[m.kind]
+        if sub["gate"] and d2 > thr:
+            self._rejected.append(m)
+            self._recent.append(m)
+            result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp)
+            self._check_kidnap()
+            return result
+        self._recent.clear()
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(self._factor(m))
+        self._push(graph, [m.kind])
+        self.backend.update(graph, gtsam.Values(), {})
+        return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp)
+
+    def _gate_stat(self, m: _Meas) -> tuple[float, float]:
+        x_hat, P = self.backend.estimate(m.key), self.backend.marginal(m.key)
+        if m.kind == "visual":
+            e, S = F.visual_innovation(x_hat, P, m.z, m.cov)
+        else:
+            e, S = F.gps_innovation(x_hat, P, m.z, m.cov)
+        return F.mahalanobis2(e, S), float(chi2.ppf(self.conf[m.kind]["gate_prob"], len(e)))
+
+    def _factor(self, m: _Meas):
+        sub = self.conf[m.kind]
+        if m.kind == "visual":
+            return F.visual_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
+        return F.gps_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
+
+    def _push(self, graph: gtsam.NonlinearFactorGraph, kinds: list[str]) -> None:
+        if self.conf["store_graph"] and self.conf["mode"] == "full":
+            self._graph.push_back(graph)
+            self._graph_kinds.extend(kinds)
+
+    # frames --------------------------------------------------------------------------------
+    def _commit_frame(self, key: int) -> None:
+        delta, cov = self._between[key]
+        prev = self.backend.estimate(key - 1)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(F.between_factor(key - 1, key, delta, cov))
+        values = gtsam.Values()
+        values.insert(frame_key(key), prev.compose(delta))
+        self._push(graph, ["odom"])
+        self._freeze_leaving(self.stamps[key])
+        self.backend.update(graph, values, {key: self.stamps[key]})
+        self._last_key = key
+        self._prune_between()
+
+    def _freeze_leaving(self, new_stamp: float) -> None:
+        """Fixed lag: remember the final estimate of frames the next update marginalises."""
+        if not self.backend.fixed_lag:
+            return
+        cutoff = new_stamp - self.conf["lag_s"] + 1e-6
+        while self._freeze_next <= self._last_key and self.stamps[self._freeze_next] <= cutoff:
+            self._frozen[self._freeze_next] = _vec(self.backend.estimate(self._freeze_next))
+            self._freeze_next += 1
+
+    def _prune_between(self) -> None:
+        if self.backend.fixed_lag:
+            for k in [k for k in self._between if k < self._last_key - 2 and not self.backend.alive(self.stamps[k])]:
+                del self._between[k]
+
+    def _prune_odometry(self) -> None:
+        """Keep the readings of the last ``odom_keep_s`` before the latest frame (for predict) and newer."""
+        t = self.stamps[-1] - self.conf["odom_keep_s"]
+        i = bisect.bisect_right([s.stamp for s in self._odom], t) - 1
+        if i > 0:
+            del self._odom[:i]
+
+    def _resolve_key(self, frame: int | float) -> int | None:
+        if isinstance(frame, (int, np.integer)):
+            return int(frame) if 0 <= frame < len(self.stamps) else None
+        i = self._nearest(float(frame))
+        return i if i is not None and abs(self.stamps[i] - float(frame)) <= self.conf["visual"]["frame_tol_s"] else None
+
+    def _nearest(self, stamp: float) -> int | None:
+        if not self.stamps:
+            return None
+        j = bisect.bisect_left(self.stamps, stamp)
+        cands = [i for i in (j - 1, j) if 0 <= i < len(self.stamps)]
+        return min(cands, key=lambda i: (abs(self.stamps[i] - stamp), i))
+
+    # gps -----------------------------------------------------------------------------------
+    def _resolve_pending_gps(self) -> None:
+        ready = [g for g in self._pending_gps if g[0] <= self.stamps[-1]]
+        self._pending_gps = [g for g in self._pending_gps if g[0] > self.stamps[-1]]
+        for stamp, p, cov in ready:
+            self._attach_gps(stamp, p, cov)
+
+    def _attach_gps(self, stamp: float, p: np.ndarray, cov: np.ndarray) -> GateResult:
+        key = self._nearest(stamp)
+        dt = abs(self.stamps[key] - stamp)
+        if dt > self.conf["gps"]["max_dt"]:
+            return self._decide(False, np.nan, np.nan, "no_frame", "gps", None, stamp)
+        v = self._speed[key]
+        cov = cov * self.conf["gps"]["cov_scale"] + np.eye(2) * (v * dt) ** 2
+        return self._submit(_Meas("gps", key, stamp, p, cov))
+
+    # start-up and kidnapping ---------------------------------------------------------------
+    def _dead_reckoning(self) -> list[gtsam.Pose2]:
+        """Poses of frames seg_start..latest relative to seg_start."""
+        poses = [gtsam.Pose2()]
+        for k in range(self.seg_start + 1, len(self.stamps)):
+            poses.append(poses[-1].compose(self._between[k][0]))
+        return poses
+
+    def _try_initialize(self) -> None:
+        if not self.stamps or not self._buffer:
+            return
+        dr = self._dead_reckoning()
+        found = self._init_from_visual(dr) or self._init_from_gps(dr)
+        if found is None:
+            return
+        T_dr2map, cov_body = found
+        self._start(T_dr2map, cov_body, dr)
+
+    def _init_from_visual(self, dr) -> tuple[gtsam.Pose2, np.ndarray] | None:
+        vis = sorted((m for m in self._buffer if m.kind == "visual"), key=lambda m: (m.key, m.stamp))
+        sc = self.conf["startup"]
+        best = None
+        for c in vis:
+            T = c.z.compose(dr[c.key - self.seg_start].inverse())
+            support = sum(self._agrees(T, o, dr) for o in self._buffer)
+            if support >= sc["min_visual_support"] and (best is None or support > best[0]):
+                best = (support, T, c)
+        if best is None:
+            return None
+        _, T, c = best
+        cov_c = cov_map_to_body(c.cov, c.z.theta()) * sc["visual_cov_scale"]
+        return T, cov_c
+
+    def _agrees(self, T: gtsam.Pose2, o: _Meas, dr) -> bool:
+        pred = T.compose(dr[o.key - self.seg_start])
+        if o.kind == "visual":
+            e, S = F.visual_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
+        else:
+            e, S = F.gps_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
+        return F.mahalanobis2(e, S) < chi2.ppf(self.conf["visual"]["gate_prob"], len(e))
+
+    def _init_from_gps(self, dr) -> tuple[gtsam.Pose2, np.ndarray] | None:
+        gps = [m for m in self._buffer if m.kind == "gps"]
+        sc = self.conf["startup"]
+        if len(gps) < sc["min_fixes"]:
+            return None
+        q = np.array([[dr[m.key - self.seg_start].x(), dr[m.key - self.seg_start].y()] for m in gps])
+        p = np.array([m.z for m in gps])
+        if np.linalg.norm(q.max(0) - q.min(0)) < sc["min_span_m"]:
+            return None
+        theta, t = _procrustes2d(q, p)
+        cov = np.diag([sc["pos_sigma"] ** 2, sc["pos_sigma"] ** 2, sc["yaw_sigma"] ** 2])
+        return gtsam.Pose2(t[0], t[1], theta), cov
+
+    def _start(self, T_dr2map: gtsam.Pose2, cov_body: np.ndarray, dr) -> None:
+        """Insert the dead-reckoned frames, a start-up prior, then gate the buffered measurements."""
+        s = self.seg_start
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        graph.add(F.prior_factor(s, T_dr2map, cov_body))
+        kinds = ["startup"]
+        for k in range(s, len(self.stamps)):
+            values.insert(frame_key(k), T_dr2map.compose(dr[k - s]))
+            if k > s:
+                graph.add(F.between_factor(k - 1, k, *self._between[k]))
+                kinds.append("odom")
+        self._push(graph, kinds)
+        self.backend.update(graph, values, {k: self.stamps[k] for k in range(s, len(self.stamps))})
+        self._last_key = len(self.stamps) - 1
+        self.initialized = True
+        self._counts["initializations"] += 1
+        buffered, self._buffer = sorted(self._buffer, key=lambda m: (m.key, m.kind, m.stamp)), []
+        for m in buffered:
+            self._process(m)
+
+    def _check_kidnap(self) -> None:
+        kc = self.conf["kidnap"]
+        r = self._recent
+        if len(r) < kc["consecutive"] or r[-1].stamp - r[0].stamp < kc["min_time_s"]:
+            return
+        self._counts["reinit"] += 1
+        r = [m for m in r if all(k in self._between for k in range(m.key + 1, len(self.stamps)))]
+        if not r:
+            return
+        start = min(m.key for m in r)
+        self._freeze_all()
+        for k in range(start, len(self.stamps)):
+            self._frozen.pop(k, None)
+        buffer = list(r)
+        self._reset_segment(start)
+        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason) for m in buffer]
+        self._try_initialize()
+
+    def _freeze_all(self) -> None:
+        if not self.initialized:
+            return
+        est = self.backend.all_estimates()
+        for k in range(self.seg_start, self._last_key + 1):
+            if est.exists(frame_key(k)):
+                self._frozen[k] = _vec(est.atPose2(frame_key(k)))
+
+    # outputs -------------------------------------------------------------------------------
+    def estimate(self, key: int) -> tuple[Pose2, np.ndarray] | None:
+        """Current estimate of frame ``key`` and its map-axes covariance [3, 3] (None if unknown)."""
+        if not self.initialized or not (self.seg_start <= key <= self._last_key) \
+                or not self.backend.alive(self.stamps[key]):
+            return None
+        x = self.backend.estimate(key)
+        return from_gtsam(x), cov_body_to_map(self.backend.marginal(key), x.theta())
+
+    def latest(self) -> tuple[int, float, Pose2, np.ndarray] | None:
+        """(key, stamp, pose, map-axes cov) of the newest frame in the solver."""
+        if not self.initialized:
+            return None
+        k = self._last_key
+        pose, cov = self.estimate(k)
+        return k, self.stamps[k], pose, cov
+
+    def predict(self, stamp: float) -> tuple[Pose2, np.ndarray] | None:
+        """Fused pose and map-axes covariance at ``stamp``: newest estimate at or before it plus odometry."""
+        if not self.initialized:
+            return None
+        k = self._last_key
+        while k > self.seg_start and self.stamps[k] > stamp and self.backend.alive(self.stamps[k - 1]):
+            k -= 1
+        x, P = self.backend.estimate(k), self.backend.marginal(k)
+        if stamp <= self.stamps[k]:
+            return from_gtsam(x), cov_body_to_map(P, x.theta())
+        delta, Q, _ = F.integrate_odometry(self._odom, self.stamps[k], float(stamp), self.conf["odometry"])
+        A = F.Ad_inv(delta)
+        P_pred = A @ P @ A.T + Q
+        y = x.compose(delta)
+        return from_gtsam(y), cov_body_to_map(P_pred, y.theta())
+
+    def trajectory(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stamps [K] and (x, y, yaw) [K, 3] of every frame with an estimate (frozen or live)."""
+        rows = dict(self._frozen)
+        if self.initialized:
+            est = self.backend.all_estimates()
+            for k in range(self.seg_start, self._last_key + 1):
+                if est.exists(frame_key(k)):
+                    rows[k] = _vec(est.atPose2(frame_key(k)))
+        keys = sorted(rows)
+        return np.array([self.stamps[k] for k in keys]), np.array([rows[k] for k in keys]).reshape(-1, 3)
+
+    def decisions(self) -> list[GateResult]:
+        """Decisions made since the last call (including those on earlier "pending" results)."""
+        out, self._decisions = self._decisions, []
+        return out
+
+    def stats(self) -> dict:
+        """Counters: frames, odometry, {gps,visual}_{received,accepted,rejected,<reason>}, reinit, ..."""
+        base = ["frames", "odometry", "odom_late", "initializations", "reinit"] + [
+            f"{k}_{s}" for k in ("gps", "visual") for s in ("received", "accepted", "rejected")]
+        out = {k: 0 for k in base}
+        out.update(self._counts)
+        out.update(updates=self.backend.updates, qr_fallbacks=self.backend.fallbacks,
+                   initialized=self.initialized, mode=self.conf["mode"],
+                   pending_gps=len(self._pending_gps), buffered=len(self._buffer))
+        return out
+
+    def rejected(self) -> list[dict]:
+        """Every gate rejection (kind, key, stamp, measurement) for reporting or offline re-gating."""
+        return [{"kind": m.kind, "key": m.key, "stamp": m.stamp, "z": _zlist(m.z), "cov": m.cov.tolist()}
+                for m in self._rejected]
+
+    def to_log(self) -> list[dict]:
+        if self._log is None:
+            raise RuntimeError("measurement log not recorded (conf record=False)")
+        return list(self._log)
+
+    def write_log(self, path: str | Path) -> None:
+        with open(path, "w") as f:
+            for rec in self.to_log():
+                f.write(json.dumps(rec) + "\n")
+
+    # batch ---------------------------------------------------------------------------------
+    def graph(self, include_startup: bool = False) -> gtsam.NonlinearFactorGraph:
+        """Stored factors of the current segment (full mode). Start-up priors are left out when
+        an absolute measurement was accepted, which makes the result independent of arrival order."""
+        absolute = any(k in ("visual", "gps") for k in self._graph_kinds)
+        g = gtsam.NonlinearFactorGraph()
+        for i, kind in enumerate(self._graph_kinds):
+            if kind != "startup" or include_startup or not absolute:
+                g.add(self._graph.at(i))
+        return g
+
+    def smooth(self, max_iterations: int = 100) -> dict[int, Pose2]:
+        """Deterministic batch Levenberg-Marquardt over every stored factor (full mode)."""
+        if self.conf["mode"] != "full" or not self.conf["store_graph"]:
+            raise RuntimeError("smooth() needs mode='full' and store_graph=True")
+        if not self.initialized:
+            return {}
+        values = batch_optimize(self.graph(), self.backend.all_estimates(), max_iterations)
+        return {k: from_gtsam(values.atPose2(frame_key(k))) for k in range(self.seg_start, self._last_key + 1)}
+
+
+def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100
+                   ) -> gtsam.Values:
+    """LM to tight tolerances (QR fallback when Cholesky finds the system indeterminate)."""
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(max_iterations)
+    params.setRelativeErrorTol(1e-14)
+    params.setAbsoluteErrorTol(1e-14)
+    try:
+        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+    except RuntimeError:
+        params.setLinearSolverType("MULTIFRONTAL_QR")
+        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+
+
+def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
+    """Rotation angle and translation with ``p ≈ R q + t`` (least squares, no scale)."""
+    qc, pc = q.mean(0), p.mean(0)
+    a, b = q - qc, p - pc
+    theta = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
+    c, s = np.cos(theta), np.sin(theta)
+    return theta, pc - np.array([[c, -s], [s, c]]) @ qc
+
+
+def _vec(p: gtsam.Pose2) -> np.ndarray:
+    return np.array([p.x(), p.y(), p.theta()])
+
+
+def _zlist(z) -> list[float]:
+    return _vec(z).tolist() if isinstance(z, gtsam.Pose2) else np.asarray(z).tolist()
+
+
+def _plain(d: dict) -> dict:
+    """JSON-safe copy of a quality dict (tensors/arrays -> floats or lists)."""
+    out = {}
+    for k, v in d.items():
+        try:
+            out[k] = v.tolist() if hasattr(v, "tolist") else (float(v) if not isinstance(v, (str, bool)) else v)
+        except (TypeError, ValueError):
+            out[k] = str(v)
+    return out
+
+

@@ -1,0 +1,150 @@
+"""Offline smoothing of a measurement log (docs/CONTRACTS.md "Measurement log") and trajectory files.
+
+``smooth_log`` replays the log through a full-mode :class:`FusionEngine` (for gating and
+initial values), runs batch Levenberg-Marquardt over the whole graph, then re-gates the
+measurements the online gate rejected against the *smoothed* marginals (which see the
+future) and re-solves with the ones that now pass.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from pureacl.geometry import GeoOrigin, Pose2
+
+from . import factors as F
+from .adapter import frame_key
+from .engine import FusionEngine, batch_optimize
+
+__all__ = ["read_log", "replay", "smooth_log", "write_tum", "write_kitti", "read_tum", "read_kitti"]
+
+
+def read_log(path: str | Path) -> tuple[dict, list[dict]]:
+    """(header, measurement records) of a JSON-lines log."""
+    header, records = None, []
+    with open(path) as f:
+        for line in f:
+            if not line.strip():
+                continue
+            rec = json.loads(line)
+            if rec["type"] == "header":
+                header = rec
+            else:
+                records.append(rec)
+    if header is None:
+        raise ValueError(f"{path}: no header line")
+    return header, records
+
+
+def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None) -> FusionEngine:
+    """Feed records to a new engine in log (arrival) order."""
+    eng = FusionEngine(conf, origin)
+    for r in records:
+        t = r["type"]
+        if t == "header":
+            continue
+        if t == "frame":
+            eng.add_frame(r["stamp"])
+        elif t == "odom":
+            eng.add_odometry(r["stamp"], r["v"], r["yaw_rate"], r["var_v"], r["var_w"])
+        elif t == "gps":
+            eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"])
+        elif t == "visual":
+            frame = r["key"] if r.get("key") is not None else r["stamp"]
+            eng.add_visual(frame, Pose2.from_xyyaw(*r["pose"]), r["cov_map"], r["converged"], r.get("quality"))
+        else:
+            raise ValueError(f"unknown record type {t!r}")
+    return eng
+
+
+def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None, regate: bool = True
+               ) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Batch-smoothed trajectory of a log.
+
+    Returns:
+        (stamps [K], poses [K, 3] x, y, yaw, info dict with counts).
+    """
+    conf = {**(conf or {}), "mode": "full", "store_graph": True, "record": False}
+    eng = replay(records, origin, conf)
+    if not eng.initialized:
+        raise RuntimeError("the log never initialised the engine (no absolute measurements)")
+    graph = eng.graph()
+    values = batch_optimize(graph, eng.backend.all_estimates())
+    readmitted = 0
+    if regate and eng.rejected():
+        added = _regate(eng, graph, values)
+        readmitted = added.size()
+        if readmitted:
+            graph.push_back(added)
+            values = batch_optimize(graph, values)
+    keys = range(eng.seg_start, len(eng.stamps))
+    keys = [k for k in keys if values.exists(frame_key(k))]
+    poses = np.array([[values.atPose2(frame_key(k)).x(), values.atPose2(frame_key(k)).y(),
+                       values.atPose2(frame_key(k)).theta()] for k in keys])
+    info = {"frames": len(keys), "factors": int(graph.size()), "readmitted": int(readmitted),
+            "online_stats": eng.stats()}
+    return np.array([eng.stamps[k] for k in keys]), poses, info
+
+
+def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
+    """Factors for online-rejected measurements that pass the gate against the smoothed marginals."""
+    try:
+        marg = gtsam.Marginals(graph, values)
+    except RuntimeError:
+        marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
+    out = gtsam.NonlinearFactorGraph()
+    for r in eng.rejected():
+        k = r["key"]
+        if k < eng.seg_start or not values.exists(frame_key(k)):
+            continue
+        x, P = values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k))
+        sub = eng.conf[r["kind"]]
+        cov = np.asarray(r["cov"])
+        if r["kind"] == "visual":
+            z = gtsam.Pose2(*r["z"])
+            e, S = F.visual_innovation(x, P, z, cov)
+            factor = F.visual_factor(k, z, cov, sub["kernel"], sub["k"])
+        else:
+            e, S = F.gps_innovation(x, P, np.asarray(r["z"]), cov)
+            factor = F.gps_factor(k, np.asarray(r["z"]), cov, sub["kernel"], sub["k"])
+        if F.mahalanobis2(e, S) <= chi2.ppf(sub["gate_prob"], len(e)):
+            out.add(factor)
+    return out
+
+
+def _quat_z(yaw: np.ndarray) -> np.ndarray:
+    return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], -1)
+
+
+def write_tum(path: str | Path, stamps: np.ndarray, poses: np.ndarray) -> None:
+    """TUM: ``stamp x y z qx qy qz qw`` per line (z = 0, rotation yaw about +z)."""
+    q = _quat_z(poses[:, 2])
+    with open(path, "w") as f:
+        for t, p, qq in zip(stamps, poses, q):
+            f.write(f"{t:.6f} {p[0]:.6f} {p[1]:.6f} 0.000000 {qq[0]:.9f} {qq[1]:.9f} {qq[2]:.9f} {qq[3]:.9f}\n")
+
+
+def write_kitti(path: str | Path, poses: np.ndarray) -> None:
+    """KITTI: the 3x4 ``[R | t]`` of each pose lifted to SE(3), row-major, 12 numbers per line."""
+    with open(path, "w") as f:
+        for x, y, yaw in poses:
+            c, s = np.cos(yaw), np.sin(yaw)
+            m = [c, -s, 0.0, x, s, c, 0.0, y, 0.0, 0.0, 1.0, 0.0]
+            f.write(" ".join(f"{v:.9e}" for v in m) + "\n")
+
+
+def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """(stamps [K], poses [K, 3]) from a planar TUM file."""
+    a = np.loadtxt(path, ndmin=2)
+    return a[:, 0], np.stack([a[:, 1], a[:, 2], 2 * np.arctan2(a[:, 6], a[:, 7])], -1)
+
+
+def read_kitti(path: str | Path) -> np.ndarray:
+    """poses [K, 3] from a planar KITTI file."""
+    a = np.loadtxt(path, ndmin=2)
+    return np.stack([a[:, 3], a[:, 7], np.arctan2(a[:, 4], a[:, 0])], -1)

@@ -1,0 +1,114 @@
+"""One-call localization and checkpoints (one file rebuilds model and config)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..geometry import Camera, OrthoCamera, Pose2, Pose3
+from ..paths import weights_dir
+from .pureacl import PureACL
+
+CHECKPOINT_VERSION = 1
+RIGS = {"front": "pureacl_front.pt", "surround": "pureacl_surround.pt"}
+
+
+@dataclass
+class LocalizationResult:
+    """``pose`` Pose2 [B] (``T_body2map``), ``cov_map``/``cov_body`` [B, 3, 3] over (x, y, yaw)
+    (body: xy in the planar body frame, forward/left), ``quality`` dict of [B] tensors (``cost``,
+    ``num_points``, ``iterations``, ``converged``), ``diagnostics`` (see :func:`diagnostics_of`) or None."""
+
+    pose: Pose2
+    cov_map: torch.Tensor
+    cov_body: torch.Tensor
+    quality: dict[str, torch.Tensor]
+    diagnostics: dict[str, Any] | None = field(default=None)
+
+
+def diagnostics_of(pred: dict[str, Any], B: int, N: int) -> dict[str, Any]:
+    """Confidence maps and keypoints per camera, reshaped to ``[B, N, ...]``.
+
+    Keys: ``V``, ``O`` (lists over levels, coarse to fine, of [B, N, h, w]), ``C`` [B, N, h, w],
+    ``sat_V``, ``sat_O`` (lists of [B, h, w]), ``keypoints_px`` [B, N, K, 2] (input pixels),
+    ``keypoints_body`` [B, N, K, 3], ``keypoints_valid`` [B, N, K], ``keypoints_score`` [B, N, K],
+    ``T_init``/``T_levels`` (Pose2 [B]).
+    """
+    def bn(x: torch.Tensor) -> torch.Tensor:
+        return x.detach().reshape(B, N, *x.shape[1:])
+
+    kp = pred["keypoints"]
+    return {
+        "V": [bn(lv.V) for lv in pred["ground_levels"]], "O": [bn(lv.O) for lv in pred["ground_levels"]],
+        "C": bn(pred["C"]),
+        "sat_V": [lv.V.detach() for lv in pred["sat_levels"]], "sat_O": [lv.O.detach() for lv in pred["sat_levels"]],
+        "keypoints_px": bn(kp.p2D), "keypoints_body": bn(kp.p3D_body), "keypoints_valid": bn(kp.valid),
+        "keypoints_score": bn(kp.score), "T_init": pred["T_init"], "T_levels": pred["T_levels"],
+    }
+
+
+@torch.no_grad()
+def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: Pose3, sat_image: torch.Tensor,
+             sat_camera: OrthoCamera, T_init: Pose2, diagnostics: bool = False) -> LocalizationResult:
+    """Localize ground views against a satellite patch (inference mode, early stopping).
+
+    Args:
+        images: [B, N, 3, H, W] (or one sample [N, 3, H, W]) in [0, 1]; cameras: Camera [B, N]
+            (or [N]); T_cam2body: Pose3 [B, N] (or [N]); sat_image: [B, 3, S, S] (or [3, S, S]);
+            sat_camera: OrthoCamera [B] (or []); T_init: Pose2 [B] (or []).
+    Returns:
+        :class:`LocalizationResult` with a leading batch dimension B (1 for one sample).
+    """
+    if images.dim() == 4:
+        images, sat_image = images[None], sat_image[None]
+        cameras, sat_camera = Camera(cameras.data[None]), OrthoCamera(sat_camera.data[None])
+        T_cam2body, T_init = Pose3(T_cam2body.R[None], T_cam2body.t[None]), Pose2(T_init.data[None])
+    was_training = model.training
+    model.eval()
+    try:
+        pred = model({"images": images, "cameras": cameras, "T_cam2body": T_cam2body, "sat_image": sat_image,
+                      "sat_camera": sat_camera, "T_init": T_init})
+    finally:
+        model.train(was_training)
+    diag = diagnostics_of(pred, images.shape[0], images.shape[1]) if diagnostics else None
+    return LocalizationResult(pred["pose"], pred["cov_map"], pred["cov_body"], pred["quality"], diag)
+
+
+def save_checkpoint(path: str | Path, model: PureACL, conf: dict[str, Any] | None = None,
+                    extra: dict[str, Any] | None = None) -> Path:
+    """Write model weights, its config (``conf`` overrides ``model.conf`` when given) and ``extra``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ckpt = {"version": CHECKPOINT_VERSION, "conf": conf if conf is not None else model.conf,
+            "state_dict": model.state_dict(), "extra": extra or {}}
+    torch.save(ckpt, path)
+    return path
+
+
+def read_checkpoint(path: str | Path) -> dict[str, Any]:
+    """The raw checkpoint dict (``version``, ``conf``, ``state_dict``, ``extra``)."""
+    return torch.load(Path(path), map_location="cpu", weights_only=False)
+
+
+def load_model(path: str | Path | None = None, rig: str = "front") -> PureACL:
+    """Rebuild a model from one checkpoint file, in eval mode.
+
+    Args:
+        path: checkpoint file; None loads the shipped weights ``pureacl_<rig>.pt`` from
+            :func:`pureacl.paths.weights_dir` (``$PUREACL_WEIGHTS``).
+        rig: ``front`` (1 camera, KITTI-like) or ``surround`` (4 cameras, Ford-like).
+    """
+    if path is None:
+        if rig not in RIGS:
+            raise ValueError(f"unknown rig {rig!r}; choose from {sorted(RIGS)}")
+        path = weights_dir() / RIGS[rig]
+        if not path.exists():
+            raise FileNotFoundError(f"no shipped PureACL weights at {path}: train them with `pureacl train` "
+                                    "or set $PUREACL_WEIGHTS / pass a checkpoint path")
+    ckpt = read_checkpoint(path)
+    model = PureACL(ckpt["conf"])
+    model.load_state_dict(ckpt["state_dict"])
+    return model.eval()

@@ -1,0 +1,109 @@
+"""SAFCE: the shared U-Net that extracts features and two confidence maps per level.
+
+One network serves the satellite image and every ground camera. Each output level (coarse
+to fine) gives an L2-normalised feature map, a view-consistent confidence ``V`` and an
+on-ground confidence ``O``. Confidences use a reverse sigmoid ``sigmoid(-x)`` whose
+convolution starts at zero, so every confidence starts at exactly 0.5.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+@dataclass
+class LevelOutput:
+    """One pyramid level. ``feat [B, D, h, w]`` (unit norm per pixel), ``V``/``O`` ``[B, h, w]``."""
+
+    feat: torch.Tensor
+    V: torch.Tensor
+    O: torch.Tensor
+
+
+def _norm(kind: str, channels: int) -> nn.Module:
+    if kind == "batch":
+        return nn.BatchNorm2d(channels)
+    if kind == "group":
+        return nn.GroupNorm(max(1, min(8, channels // 4)), channels)
+    if kind == "none":
+        return nn.Identity()
+    raise ValueError(f"unknown norm {kind!r} (batch, group, none)")
+
+
+def _conv(cin: int, cout: int, stride: int, norm: str) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=norm == "none"), _norm(norm, cout),
+                         nn.ReLU(inplace=True))
+
+
+class UNet(nn.Module):
+    """U-Net whose encoder stage i runs at stride ``first_stride * 2**i``.
+
+    Args:
+        in_channels: 3 (RGB) or 6 (RGB + spatial embedding).
+        encoder_channels: channels per encoder stage, fine to coarse.
+        first_stride: 1 or 2, stride of the first stage.
+        output_strides: strides of the output levels, coarse to fine (each a stage stride).
+        feature_dims: feature channels per output level.
+        num_confidences: 2 (V and O) or 1 (single-confidence ablation: O is constant 1).
+        norm: ``batch``, ``group`` or ``none``.
+    """
+
+    def __init__(self, in_channels: int, encoder_channels: list[int], first_stride: int,
+                 output_strides: list[int], feature_dims: list[int], num_confidences: int, norm: str):
+        super().__init__()
+        if len(output_strides) != len(feature_dims):
+            raise ValueError("output_strides and feature_dims must have the same length")
+        strides = [first_stride * 2**i for i in range(len(encoder_channels))]
+        self.out_stages = []
+        for s in output_strides:
+            if s not in strides:
+                raise ValueError(f"output stride {s} is not a stage stride {strides}")
+            self.out_stages.append(strides.index(s))
+        self.output_strides = list(output_strides)
+        self.num_confidences = num_confidences
+        enc, cin = [], in_channels
+        for i, c in enumerate(encoder_channels):
+            stride = first_stride if i == 0 else 2
+            enc.append(nn.Sequential(_conv(cin, c, stride, norm), _conv(c, c, 1, norm)))
+            cin = c
+        self.encoder = nn.ModuleList(enc)
+        self.min_stage = min(self.out_stages)
+        # decoder stage i fuses the upsampled stage i+1 with the skip of encoder stage i
+        self.decoder = nn.ModuleDict({
+            str(i): _conv(encoder_channels[i + 1] + encoder_channels[i], encoder_channels[i], 1, norm)
+            for i in range(self.min_stage, len(encoder_channels) - 1)})
+        self.feat_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k], d, 1)
+                                        for k, d in zip(self.out_stages, feature_dims))
+        self.conf_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k], num_confidences, 3, 1, 1)
+                                        for k in self.out_stages)
+        for head in self.conf_heads:  # sigmoid(-0) = 0.5 everywhere at initialisation
+            nn.init.zeros_(head.weight)
+            nn.init.zeros_(head.bias)
+
+    def forward(self, x: torch.Tensor) -> list[LevelOutput]:
+        """``x [B, C_in, H, W]`` -> one :class:`LevelOutput` per output stride, coarse to fine."""
+        skips = []
+        for stage in self.encoder:
+            x = stage(x)
+            skips.append(x)
+        dec = {len(skips) - 1: skips[-1]}
+        y = skips[-1]
+        for i in range(len(skips) - 2, self.min_stage - 1, -1):
+            y = F.interpolate(y, size=skips[i].shape[-2:], mode="bilinear", align_corners=False)
+            y = self.decoder[str(i)](torch.cat([y, skips[i]], 1))
+            dec[i] = y
+        out = []
+        for k, fh, ch in zip(self.out_stages, self.feat_heads, self.conf_heads):
+            feat = F.normalize(fh(dec[k]), dim=1)
+            conf = torch.sigmoid(-ch(dec[k]))
+            O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
+            out.append(LevelOutput(feat, conf[:, 0], O))
+        return out
+
+
+def num_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

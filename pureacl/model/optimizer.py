@@ -1,0 +1,306 @@
+"""RPRB: Levenberg-Marquardt over the true 3-DoF pose (x, y, yaw) with a robust cost.
+
+The residual of keypoint p at level l is ``r_p = F_sat(pi(T, p)) - f_p`` (D channels), with
+``pi`` the orthographic projection of the ground point into the satellite level
+(:func:`pureacl.geometry.J_project_ground_to_sat`). The Jacobian chain is
+``J_r_T = J_F_p2D (interpolated feature gradient) @ J_p2D_T (projection x pose)``, and the
+reduced 3x3 normal equations ``(H + lambda diag(H)) delta = -g`` are solved per sample with
+``torch.linalg.cholesky_ex``; samples whose factorisation fails take no step. The pose is
+updated additively in its parameters, ``T <- T + delta``, which is the parameterisation the
+Jacobian is taken in. Point weights are ``w = V_sat O_sat(detached) V_grd O_grd``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from ..geometry import J_project_ground_to_sat, OrthoCamera, Pose2, wrap_angle
+from .keypoints import sample_maps
+
+DIAG_EPS = 1e-9
+
+
+@dataclass
+class SatLevel:
+    """Satellite maps of one level: ``maps [B, C, h, w]`` stacks features (D), then, for
+    ``grad_mode='central'``, their u and v gradients (2 D), then V and the detached O."""
+
+    maps: torch.Tensor
+    camera: OrthoCamera
+    dim: int
+    grad_mode: str
+
+
+@dataclass
+class LevelProblem:
+    """``p3D_body [B, P, 3]`` ground points, ``valid [B, P]``, ``f_grd [B, P, D]``, ``w_grd [B, P]``."""
+
+    p3D_body: torch.Tensor
+    valid: torch.Tensor
+    f_grd: torch.Tensor
+    w_grd: torch.Tensor
+    sat: SatLevel
+
+
+def central_gradients(feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Central differences of ``feat [B, D, h, w]`` along u and v (one-sided at the border)."""
+    p = F.pad(feat, (1, 1, 1, 1), mode="replicate")
+    du = (p[..., 1:-1, 2:] - p[..., 1:-1, :-2]) / 2
+    dv = (p[..., 2:, 1:-1] - p[..., :-2, 1:-1]) / 2
+    return du, dv
+
+
+def make_sat_level(feat: torch.Tensor, V: torch.Tensor, O: torch.Tensor, camera: OrthoCamera,
+                   grad_mode: str = "central") -> SatLevel:
+    """Stack the satellite maps once per level (``feat [B, D, h, w]``, ``V``/``O`` ``[B, h, w]``)."""
+    parts = [feat]
+    if grad_mode == "central":
+        parts += list(central_gradients(feat))
+    elif grad_mode != "bilinear":
+        raise ValueError(f"unknown grad_mode {grad_mode!r} (central, bilinear)")
+    parts += [V.unsqueeze(1), O.detach().unsqueeze(1)]
+    return SatLevel(torch.cat(parts, 1), camera, feat.shape[1], grad_mode)
+
+
+def sample_bilinear_with_grad(maps: torch.Tensor, p2D: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Bilinear values and their exact derivative w.r.t. the pixel.
+
+    Args:
+        maps: ``[B, C, h, w]``; p2D: ``[B, P, 2]`` pixels (clamped to the map).
+    Returns:
+        values ``[B, P, C]`` and ``J_val_p2D [B, P, C, 2]``.
+    """
+    B, C, h, w = maps.shape
+    u = p2D[..., 0].clamp(0, w - 1)
+    v = p2D[..., 1].clamp(0, h - 1)
+    u0 = u.floor().clamp(max=max(w - 2, 0))
+    v0 = v.floor().clamp(max=max(h - 2, 0))
+    a, b = (u - u0).unsqueeze(-1), (v - v0).unsqueeze(-1)
+    u0, v0 = u0.long(), v0.long()
+    flat = maps.flatten(2)
+
+    def at(du: int, dv: int) -> torch.Tensor:
+        idx = ((v0 + dv).clamp(max=h - 1) * w + (u0 + du).clamp(max=w - 1)).unsqueeze(1).expand(B, C, -1)
+        return flat.gather(2, idx).transpose(1, 2)
+
+    f00, f10, f01, f11 = at(0, 0), at(1, 0), at(0, 1), at(1, 1)
+    val = (1 - a) * (1 - b) * f00 + a * (1 - b) * f10 + (1 - a) * b * f01 + a * b * f11
+    d_u = (1 - b) * (f10 - f00) + b * (f11 - f01)
+    d_v = (1 - a) * (f01 - f00) + a * (f11 - f10)
+    return val, torch.stack([d_u, d_v], -1)
+
+
+def robust_cost(s: torch.Tensor, kind: str, scale: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Robust cost ``rho(s)`` of squared residual norms ``s`` and its derivative ``rho'(s)``."""
+    if kind == "l2":
+        return s, torch.ones_like(s)
+    c2 = scale**2
+    if kind == "cauchy":
+        return c2 * torch.log1p(s / c2), 1 / (1 + s / c2)
+    if kind == "huber":
+        inlier = s <= c2
+        rs = s.clamp(min=1e-12).sqrt()
+        return torch.where(inlier, s, 2 * scale * rs - c2), torch.where(inlier, torch.ones_like(s), scale / rs)
+    raise ValueError(f"unknown robust cost {kind!r} (l2, cauchy, huber)")
+
+
+def residuals(problem: LevelProblem, T: torch.Tensor, jacobians: bool = True
+              ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+    """Residuals at the poses ``T [B, 3]`` (x, y, yaw).
+
+    Returns:
+        ``r [B, P, D]``, ``J_r_T [B, P, D, 3]`` (or None) and point weights ``w [B, P]``
+        (zero for invalid points and points outside the satellite level).
+    """
+    sat = problem.sat
+    p2D, J_p2D_T = J_project_ground_to_sat(Pose2(T), problem.p3D_body, sat.camera)
+    D = sat.dim
+    if sat.grad_mode == "central":
+        s = sample_maps(sat.maps, p2D)
+        F_sat, J_F_p2D = s[..., :D], torch.stack([s[..., D:2 * D], s[..., 2 * D:3 * D]], -1)
+        conf = s[..., 3 * D:]
+    else:
+        s, J_s = sample_bilinear_with_grad(sat.maps, p2D)
+        F_sat, J_F_p2D, conf = s[..., :D], J_s[..., :D, :], s[..., D:]
+    inside = sat.camera.in_image(p2D) & problem.valid
+    w = conf[..., 0] * conf[..., 1] * problem.w_grd * inside
+    r = F_sat - problem.f_grd
+    J = J_F_p2D @ J_p2D_T if jacobians else None
+    return r, J, w
+
+
+def normal_equations(r: torch.Tensor, J: torch.Tensor, W: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gradient ``g [B, 3]`` and Gauss-Newton Hessian ``H [B, 3, 3]`` with point weights ``W [B, P]``."""
+    JW = J * W[..., None, None]
+    g = torch.einsum("bpd,bpdj->bj", r, JW)
+    H = torch.einsum("bpdi,bpdj->bij", JW, J)
+    return g, H
+
+
+def lm_step(H: torch.Tensor, g: torch.Tensor, lam: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped step ``delta = -(H + lam diag(H))^-1 g`` -> ``delta [B, 3]``, ``ok [B]`` (factorised)."""
+    diag = torch.diagonal(H, dim1=-2, dim2=-1)
+    Hd = H + torch.diag_embed(lam * diag + DIAG_EPS)
+    L, info = torch.linalg.cholesky_ex(Hd)
+    ok = info == 0
+    if not bool(ok.all()):
+        eye = torch.eye(3, dtype=H.dtype, device=H.device).expand_as(H)
+        L, _ = torch.linalg.cholesky_ex(torch.where(ok[:, None, None], Hd, eye))
+        g = torch.where(ok[:, None], g, torch.zeros_like(g))
+    delta = -torch.cholesky_solve(g.unsqueeze(-1), L).squeeze(-1)
+    return delta, ok
+
+
+class ReducedSystem:
+    """Fast path of :func:`residuals` + :func:`normal_equations` for ``grad_mode='central'``.
+
+    The same analytic chain, contracted per point before the sum: with ``G = J_F_p2D [D, 2]`` and
+    ``J_p2D_T = [[a, 0, ju], [0, -a, jv]]`` (``a = 1/mpp``), ``H_p = J_p2D_T^T (G^T G) J_p2D_T`` and
+    ``g_p = J_p2D_T^T (G^T r)``. One ``grid_sample`` and a few [B, 9, P] products per iteration.
+    """
+
+    def __init__(self, problem: LevelProblem, robust: str, robust_scale: float):
+        sat = problem.sat
+        if sat.grad_mode != "central":
+            raise ValueError("ReducedSystem needs grad_mode='central'")
+        p = problem.p3D_body
+        self.px, self.py = p[..., 0], -p[..., 1]  # planar body frame (forward, left)
+        self.f = problem.f_grd.transpose(1, 2)  # [B, D, P]
+        self.wg = problem.w_grd * problem.valid
+        cam = sat.camera.data
+        self.w, self.h = float(cam[0, 0]), float(cam[0, 1])
+        self.a = 1.0 / cam[:, 2:3]
+        self.cu, self.cv, self.e0, self.n0 = cam[:, 3:4], cam[:, 4:5], cam[:, 5:6], cam[:, 6:7]
+        self.gu, self.gv = 2.0 / max(self.w - 1, 1), 2.0 / max(self.h - 1, 1)
+        self.maps, self.D = sat.maps, sat.dim
+        self.robust, self.robust_scale = robust, robust_scale
+
+    def __call__(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``T [B, 3]`` -> gradient ``g [B, 3]``, Hessian ``H [B, 3, 3]``, contributing points ``[B]``."""
+        D, a = self.D, self.a
+        c, s = torch.cos(T[:, 2:3]), torch.sin(T[:, 2:3])
+        dE = c * self.px - s * self.py  # map offset of the point from the body origin
+        dN = s * self.px + c * self.py
+        u = self.cu + (dE + T[:, 0:1] - self.e0) * a
+        v = self.cv - (dN + T[:, 1:2] - self.n0) * a
+        grid = torch.stack([u * self.gu - 1, v * self.gv - 1], -1).unsqueeze(2)
+        smp = F.grid_sample(self.maps, grid, mode="bilinear", padding_mode="border", align_corners=True)[..., 0]
+        r = smp[:, :D] - self.f
+        Y = torch.stack([smp[:, D:2 * D], smp[:, 2 * D:3 * D], r], 1)  # [B, 3, D, P]: Gu, Gv, r
+        M = (Y[:, [0, 0, 1, 0, 1, 2]] * Y[:, [0, 1, 1, 2, 2, 2]]).sum(2)  # uu, uv, vv, ur, vr, rr
+        inside = (u >= -0.5) & (u <= self.w - 0.5) & (v >= -0.5) & (v <= self.h - 0.5)
+        w = smp[:, 3 * D] * smp[:, 3 * D + 1] * self.wg * inside
+        _, drho = robust_cost(M[:, 5], self.robust, self.robust_scale)
+        ju, jv = -dN * a, -dE * a  # du/dyaw, dv/dyaw
+        auu, auv, avv, bu, bv = M[:, 0], M[:, 1], M[:, 2], M[:, 3], M[:, 4]
+        k1, k2 = auu * ju + auv * jv, auv * ju + avv * jv
+        q = torch.stack([auu, auv, avv, k1, k2, ju * k1 + jv * k2, bu, bv, ju * bu + jv * bv], 1)
+        S = (q * (w * drho).unsqueeze(1)).sum(-1)  # [B, 9]
+        a = a[:, 0]
+        a2 = a * a
+        H = torch.stack([a2 * S[:, 0], -a2 * S[:, 1], a * S[:, 3], -a2 * S[:, 1], a2 * S[:, 2], -a * S[:, 4],
+                         a * S[:, 3], -a * S[:, 4], S[:, 5]], -1).view(-1, 3, 3)
+        g = torch.stack([a * S[:, 6], -a * S[:, 7], S[:, 8]], -1)
+        return g, H, (w > 0).sum(-1)
+
+
+@dataclass
+class LMSettings:
+    """Robust cost, damping and stopping rule of one LM run."""
+
+    robust: str = "cauchy"
+    robust_scale: float = 0.25
+    min_points: int = 4
+    early_stop: bool = False
+    tol_translation: float = 1e-4  # metres
+    tol_yaw: float = 1e-5  # radians
+
+
+def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam: torch.Tensor | float,
+                   st: LMSettings, hook: Callable[[int, torch.Tensor], None] | None = None
+                   ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Run up to ``iterations`` LM steps from ``T [B, 3]``.
+
+    Returns:
+        poses ``[B, 3]``, iterations taken ``[B]`` and converged ``[B]`` (last step below tolerance).
+    """
+    B = T.shape[0]
+    active = torch.ones(B, dtype=torch.bool, device=T.device)
+    its = torch.zeros(B, dtype=torch.long, device=T.device)
+    converged = torch.zeros_like(active)
+    fast = ReducedSystem(problem, st.robust, st.robust_scale) if problem.sat.grad_mode == "central" else None
+    for i in range(iterations):
+        if fast is not None:
+            g, H, n = fast(T)
+        else:
+            r, J, w = residuals(problem, T)
+            _, drho = robust_cost((r**2).sum(-1), st.robust, st.robust_scale)
+            g, H = normal_equations(r, J, w * drho)
+            n = (w > 0).sum(-1)
+        delta, ok = lm_step(H, g, lam)
+        enough = n >= st.min_points
+        step = ok & enough & active
+        T = T + delta * step[:, None]
+        its = its + step
+        small = (delta[:, :2].norm(dim=-1) < st.tol_translation) & (delta[:, 2].abs() < st.tol_yaw)
+        converged = converged | (small & step)
+        if hook is not None:
+            hook(i, T)
+        if st.early_stop:
+            active = active & ~small & ok & enough
+            if not bool(active.any()):
+                break
+    return T, its, converged
+
+
+def evaluate_cost(problem: LevelProblem, T: torch.Tensor, st: LMSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean weighted robust cost ``[B]`` at ``T [B, 3]`` and the number of contributing points ``[B]``."""
+    r, _, w = residuals(problem, T, jacobians=False)
+    rho, _ = robust_cost((r**2).sum(-1), st.robust, st.robust_scale)
+    n = (w > 0).sum(-1)
+    return (w * rho).sum(-1) / n.clamp(min=1), n
+
+
+def covariance(problem: LevelProblem, T: torch.Tensor, st: LMSettings
+               ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``Sigma_map = s H^-1`` at ``T [B, 3]`` with ``s`` the weighted residual variance.
+
+    Returns:
+        ``cov_map [B, 3, 3]`` (x, y, yaw in the map frame), cost ``[B]``, number of points ``[B]``.
+    """
+    r, J, w = residuals(problem, T)
+    s2 = (r**2).sum(-1)
+    rho, drho = robust_cost(s2, st.robust, st.robust_scale)
+    W = w * drho
+    _, H = normal_equations(r, J, W)
+    n = (w > 0).sum(-1)
+    dof = (n * r.shape[-1] - 3).clamp(min=1)
+    scale = (W * s2).sum(-1) / dof
+    eye = torch.eye(3, dtype=H.dtype, device=H.device)
+    L, info = torch.linalg.cholesky_ex(H + DIAG_EPS * eye)
+    bad = (info != 0) | (n < st.min_points)
+    L = torch.where(bad[:, None, None], eye.expand_as(H), L)
+    cov = torch.cholesky_inverse(L) * scale[:, None, None]
+    cov = torch.where(bad[:, None, None], torch.diag_embed(torch.full_like(cov[..., 0], float("inf"))), cov)
+    cost = (w * rho).sum(-1) / n.clamp(min=1)
+    return cov, cost, n
+
+
+def cov_map_to_body(cov_map: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Rotate the xy block into the planar body frame (forward, left): ``A Sigma A^T``, ``A = diag(R^T, 1)``."""
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    z, o = torch.zeros_like(c), torch.ones_like(c)
+    A = torch.stack([torch.stack([c, s, z], -1), torch.stack([-s, c, z], -1), torch.stack([z, z, o], -1)], -2)
+    finite = torch.isfinite(cov_map).all(-1).all(-1)
+    safe = torch.where(finite[:, None, None], cov_map, torch.zeros_like(cov_map))
+    out = A @ safe @ A.transpose(-1, -2)
+    return torch.where(finite[:, None, None], out, cov_map)
+
+
+def wrap_pose(T: torch.Tensor) -> torch.Tensor:
+    """``[B, 3]`` with the yaw wrapped to [-pi, pi)."""
+    return torch.cat([T[:, :2], wrap_angle(T[:, 2:])], -1)

@@ -1,0 +1,207 @@
+"""The PureACL model: SAFCE features and confidences, VOKD keypoints, multi-camera fusion, RPRB.
+
+Batch keys follow docs/CONTRACTS.md ("A cross-view sample", batched): ``images [B, N, 3, H, W]``,
+``cameras`` Camera [B, N], ``T_cam2body`` Pose3 [B, N], ``sat_image [B, 3, S, S]``,
+``sat_camera`` OrthoCamera [B], ``T_init`` Pose2 [B] and, for ``loss``/``metrics`` only, ``T_gt``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..config import merge_strict
+from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_errors
+from .backbone import UNet
+from .embedding import ground_embedding, satellite_embedding
+from .fusion import fuse_levels
+from .keypoints import candidate_mask, detect_keypoints, merged_confidence
+from .optimizer import (
+    LevelProblem,
+    LMSettings,
+    cov_map_to_body,
+    covariance,
+    evaluate_cost,
+    make_sat_level,
+    optimize_level,
+    wrap_pose,
+)
+
+REQUIRED_KEYS = ("images", "cameras", "T_cam2body", "sat_image", "sat_camera", "T_init")
+
+
+class PureACL(nn.Module):
+    """PureACL with a strict config; see :attr:`default_conf` and docs/CONTRACTS.md "Model API"."""
+
+    default_conf: dict[str, Any] = {
+        "backbone": {"encoder_channels": [16, 32, 64, 64], "first_stride": 2, "output_strides": [8, 4, 2],
+                     "feature_dims": [32, 32, 16], "norm": "batch"},
+        "embedding": {"enabled": True, "max_distance": 200.0, "sat_height": -1.0, "no_ground_value": 0.0},
+        "confidence": {"mode": "dual"},  # dual (V and O) | single (ablation: one map, O = 1)
+        "keypoints": {"mode": "vokd", "num_per_camera": 256, "patch_size": 8, "max_distance": 100.0},
+        "fusion": {"mode": "max"},  # max | mean
+        "optimizer": {"iterations": 20, "train_iterations": 5, "damping": 0.01, "learn_damping": True,
+                      "robust": "cauchy", "robust_scale": 0.25, "grad_mode": "central", "early_stop": True,
+                      "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True},
+        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0},
+        "cov_scale": 1.0,
+    }
+
+    def __init__(self, conf: Mapping[str, Any] | None = None):
+        super().__init__()
+        self.conf = merge_strict(self.default_conf, conf or {})
+        bb, c = self.conf["backbone"], self.conf
+        if c["confidence"]["mode"] not in ("dual", "single"):
+            raise ValueError(f"confidence.mode must be dual or single, got {c['confidence']['mode']!r}")
+        self.num_levels = len(bb["output_strides"])
+        self.backbone = UNet(6 if c["embedding"]["enabled"] else 3, bb["encoder_channels"], bb["first_stride"],
+                             bb["output_strides"], bb["feature_dims"],
+                             2 if c["confidence"]["mode"] == "dual" else 1, bb["norm"])
+        log_lam = torch.full((self.num_levels,), math.log(c["optimizer"]["damping"]))
+        if c["optimizer"]["learn_damping"]:
+            self.log_damping = nn.Parameter(log_lam)
+        else:
+            self.register_buffer("log_damping", log_lam)
+        # calibration factor of the covariance, fitted on held-out data by pureacl.train
+        self.register_buffer("cov_scale", torch.tensor(float(c["cov_scale"])))
+
+    # ------------------------------------------------------------------------------------
+    def lm_settings(self) -> LMSettings:
+        o = self.conf["optimizer"]
+        return LMSettings(o["robust"], o["robust_scale"], o["min_points"], o["early_stop"] and not self.training,
+                          o["tol_translation"], o["tol_yaw"])
+
+    def _inputs(self, batch: Mapping[str, Any]):
+        missing = [k for k in REQUIRED_KEYS if k not in batch]
+        if missing:
+            raise KeyError(f"PureACL batch lacks {missing}")
+        images = batch["images"]
+        if images.dim() != 5:
+            raise ValueError(f"images must be [B, N, 3, H, W], got {tuple(images.shape)}")
+        dt, dev = images.dtype, images.device
+        Tc = batch["T_cam2body"]
+        return (images, Camera(batch["cameras"].data.to(dev, dt)), Pose3(Tc.R.to(dev, dt), Tc.t.to(dev, dt)),
+                batch["sat_image"].to(dev, dt), OrthoCamera(batch["sat_camera"].data.to(dev, dt)),
+                Pose2(batch["T_init"].data.to(dev, dt)))
+
+    def extract(self, images, cameras: Camera, T_cam2body: Pose3, sat_image, sat_camera: OrthoCamera,
+                T_init: Pose2):
+        """SAFCE on the ground images (as ``[B*N, ...]``) and the satellite patch."""
+        B, N, _, H, W = images.shape
+        e = self.conf["embedding"]
+        grd_in, sat_in = images.flatten(0, 1), sat_image
+        if e["enabled"]:
+            emb_g = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
+            emb_s = satellite_embedding(sat_camera, T_init, tuple(sat_image.shape[-2:]), e["max_distance"],
+                                        e["sat_height"])
+            grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)
+            sat_in = torch.cat([sat_in, emb_s], 1)
+        return self.backbone(grd_in), self.backbone(sat_in)
+
+    def keypoints(self, grd, cameras: Camera, T_cam2body: Pose3, in_size: tuple[int, int]):
+        """VOKD on the ``[B*N]`` ground levels -> (merged confidence C, Keypoints)."""
+        k = self.conf["keypoints"]
+        cams = Camera(cameras.data.flatten(0, 1))
+        Tc = Pose3(T_cam2body.R.flatten(0, 1), T_cam2body.t.flatten(0, 1))
+        C = merged_confidence([lv.V for lv in grd], [lv.O for lv in grd])
+        with torch.no_grad():
+            mask = candidate_mask(cams, Tc, in_size, tuple(C.shape[-2:]), k["max_distance"])
+            kp = detect_keypoints(C.detach(), mask, cams, Tc, in_size, k["num_per_camera"], k["patch_size"],
+                                  k["mode"])
+        return C, kp
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Any]:
+        """Localize a batch.
+
+        Returns a dict with ``pose`` Pose2 [B], ``T_levels`` (Pose2 [B] after each level),
+        ``T_init``, ``cov_map``/``cov_body`` [B, 3, 3], ``quality`` (dict of [B]), ``keypoints``
+        (Keypoints [B*N, K]), ``points_body [B, P, 3]``/``points_valid [B, P]`` (fused), ``C``
+        [B*N, h, w], ``ground_levels``/``sat_levels`` (LevelOutput lists) and ``problems``.
+        """
+        images, cams, Tc, sat_image, sat_cam, T_init = self._inputs(batch)
+        B, N, _, H, W = images.shape
+        grd, sat = self.extract(images, cams, Tc, sat_image, sat_cam, T_init)
+        C, kp = self.keypoints(grd, cams, Tc, (H, W))
+        p3D, valid, fused = fuse_levels(grd, kp, cams, Tc, (H, W), self.conf["fusion"]["mode"])
+        o = self.conf["optimizer"]
+        problems = []
+        for lv, g in zip(sat, fused):
+            cam_l = sat_cam.scale(lv.feat.shape[-1] / sat_image.shape[-1])
+            problems.append(LevelProblem(p3D, valid, g.f, g.V * g.O,
+                                         make_sat_level(lv.feat, lv.V, lv.O, cam_l, o["grad_mode"])))
+        st = self.lm_settings()
+        iters = o["train_iterations"] if self.training else o["iterations"]
+        T, T_levels = T_init.data, []
+        its = torch.zeros(B, dtype=torch.long, device=images.device)
+        for i, prob in enumerate(problems):
+            if o["detach_between_levels"]:
+                T = T.detach()
+            T, n_it, converged = optimize_level(prob, T, iters, self.log_damping[i].exp(), st)
+            its = its + n_it
+            T_levels.append(Pose2(wrap_pose(T)))
+        cov_map, cost, num = covariance(problems[-1], T, st)
+        cov_map = cov_map * self.cov_scale
+        pose = T_levels[-1]
+        return {
+            "T_init": T_init, "T_levels": T_levels, "pose": pose,
+            "cov_map": cov_map, "cov_body": cov_map_to_body(cov_map, pose.yaw),
+            "quality": {"cost": cost, "num_points": num, "iterations": its, "converged": converged},
+            "keypoints": kp, "points_body": p3D, "points_valid": valid, "fused": fused, "C": C,
+            "ground_levels": grd, "sat_levels": sat, "problems": problems,
+        }
+
+    # ------------------------------------------------------------------------------------
+    def loss(self, pred: Mapping[str, Any], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Per-sample losses ``[B]``: ``reproj/<l>``, ``pab/<l>``, ``reproj``, ``pab`` and ``total``.
+
+        ``reproj/<l>``: mean distance in metres between the fused keypoints' map positions under
+        the level-l estimate and under ``T_gt``. ``pab/<l>``: ``log(1 + exp(alpha (1 - C_init / C_gt)))``.
+        """
+        lc = self.conf["loss"]
+        T_init = pred["T_init"].data
+        T_gt = batch["T_gt"].data.to(T_init.device, T_init.dtype)
+        st = self.lm_settings()
+        out: dict[str, torch.Tensor] = {}
+        for i, (prob, T_l) in enumerate(zip(pred["problems"], pred["T_levels"])):
+            out[f"reproj/{i}"] = reprojection_error(prob.p3D_body, prob.valid, T_l, Pose2(T_gt))
+            c_init, _ = evaluate_cost(prob, T_init, st)
+            c_gt, _ = evaluate_cost(prob, T_gt, st)
+            out[f"pab/{i}"] = F.softplus(lc["pab_alpha"] * (1 - c_init / c_gt.clamp(min=1e-9)))
+        L = len(pred["problems"])
+        out["reproj"] = sum(out[f"reproj/{i}"] for i in range(L))
+        out["pab"] = sum(out[f"pab/{i}"] for i in range(L))
+        out["total"] = lc["reproj_weight"] * out["reproj"] + lc["pab_weight"] * out["pab"]
+        return out
+
+    @torch.no_grad()
+    def metrics(self, pred: Mapping[str, Any], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
+        """Per-sample absolute errors ``[B]``: ``lon_m``, ``lat_m``, ``t_m``, ``yaw_deg`` (final) and
+        ``init_lon_m``, ``init_lat_m``, ``init_t_m``, ``init_yaw_deg``."""
+        T_gt = Pose2(batch["T_gt"].data.to(pred["pose"].data))
+        out = {}
+        for prefix, T in (("", pred["pose"]), ("init_", pred["T_init"])):
+            e = pose_errors(T, T_gt)
+            out[prefix + "lon_m"] = e["longitudinal"].abs()
+            out[prefix + "lat_m"] = e["lateral"].abs()
+            out[prefix + "t_m"] = e["translation"]
+            out[prefix + "yaw_deg"] = torch.rad2deg(e["yaw"].abs())
+        return out
+
+
+def reprojection_error(p3D_body: torch.Tensor, valid: torch.Tensor, T_est: Pose2, T_gt: Pose2) -> torch.Tensor:
+    """Mean map-frame distance ``[B]`` of valid points ``p3D_body [B, P, 3]`` under two poses [B]."""
+    p = body_to_plane(p3D_body)
+    d = (T_est.transform(p) - T_gt.transform(p)).norm(dim=-1)
+    m = valid.to(d.dtype)
+    return (d * m).sum(-1) / m.sum(-1).clamp(min=1)
+
+
+def build_model(conf: Mapping[str, Any] | None = None) -> PureACL:
+    """A fresh model from a (partial) config."""
+    return PureACL(copy.deepcopy(dict(conf or {})))

@@ -1,0 +1,280 @@
+"""Evaluation studies: the metric table with baselines, ablations, convergence range,
+covariance calibration and the confidence-map figure.
+
+Each study is an importable function of a model (or checkpoint) and a dataset description;
+``pureacl eval`` is a thin shell over them.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from matplotlib.figure import Figure
+
+from ..config import merge_strict
+from ..data.sample import collate
+from ..model import PureACL, localize, plot_confidence, read_checkpoint
+from ..model.api import RIGS
+from ..paths import weights_dir
+from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
+from .calibration import calibration_report, fit_scale, map_errors, nees, plot_calibration
+from .components import build_dataset
+from .evaluate import FrameResults, frame_subset, initial_results, run_baseline, run_model, seed_everything
+
+DEFAULT_EVAL_CONF: dict[str, Any] = {
+    "batch_size": 4,
+    "max_frames": 0,                 # 0 = the whole split (frames spread evenly otherwise)
+    "seed": 0,                       # RNG of the random-keypoint ablation
+    "offset_seed": 1234,             # offsets of splits without frozen offsets (seeded per index)
+    "baselines": True,
+    "baseline": copy.deepcopy(DEFAULT_BASELINE_CONF),
+    "data": {},                      # dataset-conf overrides over the checkpoint's training data conf
+    "convergence": {"translation_m": [5.0, 10.0, 15.0], "yaw_deg": [5.0, 15.0, 30.0, 45.0, 60.0],
+                    "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
+    "figure": {"frames": [0, 1]},
+    "progress": True,
+}
+
+# name -> (model conf override, dataset conf override, needs a checkpoint trained with it)
+ABLATIONS: dict[str, tuple[dict, dict, bool]] = {
+    "full": ({}, {}, False),
+    "single_confidence": ({"confidence": {"mode": "single"}}, {}, True),
+    "no_embedding": ({"embedding": {"enabled": False}}, {}, True),
+    "kp_uniform": ({"keypoints": {"mode": "uniform"}}, {}, False),
+    "kp_random": ({"keypoints": {"mode": "random"}}, {}, False),
+    "fusion_mean": ({"fusion": {"mode": "mean"}}, {}, False),
+    "cams_1": ({}, {"cameras": ["FL"]}, False),
+    "cams_front_rear": ({}, {"cameras": ["FL", "RR"]}, False),
+    "cams_sides": ({}, {"cameras": ["SL", "SR"]}, False),
+    "cams_4": ({}, {"cameras": ["FL", "RR", "SL", "SR"]}, False),
+}
+CAMERA_ABLATIONS = ("cams_1", "cams_front_rear", "cams_sides", "cams_4")
+
+
+# ---------------------------------------------------------------------------------------------
+# model and data
+
+
+def checkpoint_for(checkpoint: str | Path | None, rig: str) -> Path:
+    """The given checkpoint, or the shipped weights of ``rig``."""
+    if checkpoint is not None:
+        return Path(checkpoint)
+    path = weights_dir() / RIGS[rig]
+    if not path.exists():
+        raise FileNotFoundError(f"no shipped weights at {path}; pass --checkpoint")
+    return path
+
+
+def load_for_eval(path: str | Path, model_override: Mapping[str, Any] | None = None) -> tuple[PureACL, dict]:
+    """Model (eval mode) and the checkpoint's ``extra``; ``model_override`` switches inference options."""
+    ckpt = read_checkpoint(path)
+    conf = merge_strict(ckpt["conf"], model_override or {})
+    model = PureACL(conf)
+    model.load_state_dict(ckpt["state_dict"])
+    return model.eval(), dict(ckpt.get("extra") or {})
+
+
+def training_data_conf(extra: Mapping[str, Any]) -> dict:
+    """The dataset conf the model was trained with (image size, patch size, splits...), minus offsets."""
+    data = dict((extra.get("train_conf") or {}).get("data", {}).get("conf") or {})
+    for k in ("offset_ranges", "seed"):
+        data.pop(k, None)
+    return data
+
+
+def eval_dataset(root: str | Path, layout: str, split: str, extra: Mapping[str, Any], conf: Mapping[str, Any],
+                 overrides: Mapping[str, Any] | None = None, max_frames: int | None = None):
+    """The split, loaded as the model was trained, with frozen (or seeded) initial offsets."""
+    data_conf = {**training_data_conf(extra), **dict(conf["data"]), "seed": int(conf["offset_seed"]),
+                 **dict(overrides or {})}
+    if layout == "kitti":
+        data_conf.pop("cameras", None)
+    ds = build_dataset({"layout": layout, "root": str(root), "conf": data_conf}, split)
+    return frame_subset(ds, max_frames if max_frames is not None else (conf["max_frames"] or None))
+
+
+# ---------------------------------------------------------------------------------------------
+# the table
+
+
+def evaluate_methods(model: PureACL, dataset, conf: Mapping[str, Any], desc: str = "PureACL"
+                     ) -> tuple[dict[str, FrameResults], dict[str, Any]]:
+    """PureACL and (optionally) the baselines on the same frames.
+
+    Returns:
+        per-method :class:`FrameResults` and the JSON-ready tables (PureACL at the top level,
+        ``baselines`` beside it).
+    """
+    seed_everything(int(conf["seed"]))
+    res = {"PureACL": run_model(model, dataset, int(conf["batch_size"]), conf["progress"], desc)}
+    res["initial pose"] = initial_results(res["PureACL"])
+    if conf["baselines"]:
+        res["IPM + NCC"] = run_baseline(baseline_fn(conf["baseline"]), dataset, conf["progress"], "IPM+NCC")
+    table = res["PureACL"].table()
+    table["baselines"] = {k: v.table() for k, v in res.items() if k != "PureACL"}
+    return res, table
+
+
+def strip_timing(table: Mapping[str, Any]) -> dict:
+    """A table without wall-time fields (the part that must repeat exactly)."""
+    return {k: (strip_timing(v) if isinstance(v, Mapping) else v) for k, v in table.items()
+            if k != "seconds_per_frame"}
+
+
+# ---------------------------------------------------------------------------------------------
+# ablations
+
+
+def run_ablation(name: str, checkpoint: Path, root, layout: str, split: str, conf: Mapping[str, Any],
+                 trained: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """The metric table of one ablation variant.
+
+    Inference-time switches (keypoints, fusion, cameras) run on ``checkpoint``; architectural
+    variants (``single_confidence``, ``no_embedding``) need their own trained checkpoint in
+    ``trained[name]``.
+    """
+    if name not in ABLATIONS:
+        raise ValueError(f"unknown ablation {name!r}; choose from {sorted(ABLATIONS)} or all")
+    model_o, data_o, needs_training = ABLATIONS[name]
+    if name in CAMERA_ABLATIONS and layout != "ford":
+        raise ValueError(f"ablation {name} needs the multi-camera (ford) layout")
+    path = Path(trained[name]) if trained and name in trained else checkpoint
+    if needs_training and not (trained and name in trained):
+        ckpt_conf = read_checkpoint(path)["conf"]
+        if merge_strict(ckpt_conf, model_o) != ckpt_conf:
+            raise ValueError(f"ablation {name} changes the architecture: train a variant with "
+                             f"`pureacl train ... model.{_flat(model_o)}` and pass it with --ablation-checkpoint")
+        model_o = {}
+    model, extra = load_for_eval(path, {} if needs_training else model_o)
+    ds = eval_dataset(root, layout, split, extra, conf, data_o)
+    _, table = evaluate_methods(model, ds, {**conf, "baselines": False}, desc=name)
+    table.pop("baselines", None)
+    table["variant"] = {"model": model_o, "data": data_o, "checkpoint": str(path)}
+    return table
+
+
+def _flat(d: Mapping[str, Any], prefix: str = "") -> str:
+    k, v = next(iter(d.items()))
+    return _flat(v, f"{prefix}{k}.") if isinstance(v, Mapping) else f"{prefix}{k}={v}"
+
+
+def ablation_names(layout: str, trained: Mapping[str, str] | None) -> list[str]:
+    """Every variant that can run: camera ablations on ford, architectural ones when trained."""
+    names = []
+    for n, (_, _, needs) in ABLATIONS.items():
+        if n in CAMERA_ABLATIONS and layout != "ford":
+            continue
+        if needs and not (trained and n in trained):
+            continue
+        names.append(n)
+    return names
+
+
+# ---------------------------------------------------------------------------------------------
+# convergence range
+
+
+def convergence_study(model: PureACL, extra, root, layout: str, split: str, conf: Mapping[str, Any],
+                      path: str | Path | None = None) -> dict[str, Any]:
+    """Median errors of PureACL (and the initial pose) as the initial translation / yaw noise grows.
+
+    The satellite patch is cut at ``convergence.sat_size`` px so that it stays inside the
+    per-frame tiles for the largest offset; the frozen offset fractions scale with the ranges.
+    """
+    c = conf["convergence"]
+    runs = [("translation", float(t), float(c["fixed_yaw_deg"])) for t in c["translation_m"]]
+    runs += [("yaw", float(c["fixed_translation_m"]), float(y)) for y in c["yaw_deg"]]
+    out: dict[str, Any] = {"translation": [], "yaw": [], "sat_size": int(c["sat_size"])}
+    for kind, t, y in runs:
+        o = {"offset_ranges": {"lateral": t, "longitudinal": t, "yaw_deg": y}, "sat_size": int(c["sat_size"])}
+        ds = eval_dataset(root, layout, split, extra, conf, o)
+        res, table = evaluate_methods(model, ds, {**conf, "baselines": False}, desc=f"{kind} ±{t:g} m ±{y:g}°")
+        init = table["baselines"]["initial pose"]
+        out[kind].append({"translation_m": t, "yaw_deg": y, "pureacl": strip_timing(table | {"baselines": {}}),
+                          "initial": strip_timing(init)})
+    if path is not None:
+        plot_convergence(out, path)
+    return out
+
+
+def plot_convergence(study: Mapping[str, Any], path: str | Path) -> Figure:
+    fig = Figure(figsize=(10, 3.4), dpi=90)
+    axes = fig.subplots(1, 3)
+    for kind, ls in (("translation", "-o"), ("yaw", "--s")):
+        rows = study[kind]
+        x = [r["translation_m"] if kind == "translation" else r["yaw_deg"] for r in rows]
+        for ax, axis in zip(axes, ("lateral", "longitudinal", "yaw")):
+            ax.plot(x, [r["pureacl"][axis]["median"] for r in rows], ls, label=f"PureACL vs {kind} noise")
+    for ax, axis, unit in zip(axes, ("lateral", "longitudinal", "yaw"), ("m", "m", "deg")):
+        ax.set_title(f"median {axis} error ({unit})", fontsize=9)
+        ax.set_xlabel("initial noise: translation (m) or yaw (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# covariance calibration
+
+
+def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: str | Path | None = None
+              ) -> dict[str, Any]:
+    """Fit the covariance scale on ``val_ds``, report NEES and 95 % coverage on ``test_ds``.
+
+    Sets ``model.cov_scale`` to the fitted value (the caller decides whether to save it).
+    """
+    current = float(model.cov_scale)
+    seed_everything(int(conf["seed"]))
+    val = run_model(model, val_ds, int(conf["batch_size"]), conf["progress"], "calibration (val)")
+    nees_val = nees(map_errors(val.T_est, val.T_gt), val.cov_map)
+    k = fit_scale(nees_val)
+    test = run_model(model, test_ds, int(conf["batch_size"]), conf["progress"], "calibration (test)")
+    nees_test_raw = nees(map_errors(test.T_est, test.T_gt), test.cov_map)
+    nees_test = nees_test_raw / k
+    model.cov_scale.fill_(current * k)
+    if path is not None:
+        plot_calibration(nees_test, nees_test_raw, path)
+    return {"cov_scale_before": current, "fitted_factor": k, "cov_scale": current * k,
+            "val": calibration_report(nees_val / k), "test_uncalibrated": calibration_report(nees_test_raw),
+            "test": calibration_report(nees_test)}
+
+
+# ---------------------------------------------------------------------------------------------
+# confidence-map figure
+
+
+def confidence_figure(model: PureACL, dataset, frames: Sequence[int], path: str | Path) -> list[Path]:
+    """The paper-style figure (V, O, fused C, keypoints) for a few frames; one PNG per frame."""
+    paths = []
+    path = Path(path)
+    for i in frames:
+        if i >= len(dataset):
+            continue
+        batch = collate([dataset[i]])
+        res = localize(model, batch["images"], batch["cameras"], batch["T_cam2body"], batch["sat_image"],
+                       batch["sat_camera"], batch["T_init"], diagnostics=True)
+        out = path.with_name(f"{path.stem}_{i}{path.suffix}") if len(frames) > 1 else path
+        fig = plot_confidence(res.diagnostics, batch["images"], batch["sat_image"], batch["sat_camera"],
+                              pose=res.pose, T_gt=batch["T_gt"], camera_names=batch["camera_names"][0])
+        fig.savefig(out, dpi=70)
+        paths.append(out)
+    return paths
+
+
+def to_jsonable(x: Any) -> Any:
+    if isinstance(x, Mapping):
+        return {str(k): to_jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [to_jsonable(v) for v in x]
+    if isinstance(x, np.generic):
+        return x.item()
+    if torch.is_tensor(x):
+        return x.tolist()
+    return x

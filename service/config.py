@@ -1,0 +1,64 @@
+"""Service configuration: strict defaults, YAML file, ``key=value`` overrides."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from pureacl.config import ConfigError, merge_strict, parse_overrides
+
+DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent / "service.yaml"
+
+default_conf: dict[str, Any] = {
+    "zenoh": {
+        "mode": "peer",  # peer | client | router
+        "connect": [],  # e.g. ["tcp/zenoh-router:7447"]
+        "listen": [],
+        "config_file": None,  # pass-through zenoh JSON5 config (TLS, auth, ACL); the keys above override it
+        "multicast_scouting": True,
+    },
+    "prefix": "pureacl/v1",
+    "instance": "svc-0",
+    "shard": ["*"],  # vehicle key chunks this instance subscribes to (zenoh key expressions)
+    "vehicle_defaults": {
+        "calibration": None,  # path to a drive's meta.json (cameras, origin) or None
+        "cameras": None,  # {name: {K: 3x3, width, height, T_cam2body: 4x4}} overrides/extends the calibration
+        "origin": None,  # {lat, lon, alt} of the local ENU map frame; None: from the calibration file
+        "tiles": None,  # satellite tile folder; None: the calibration file's, else tiles.folder
+    },
+    "vehicles": {},  # name -> vehicle_defaults overrides
+    "tiles": {"folder": None, "zoom": None},
+    "localizer": {
+        "kind": "model",  # model (PureACL) | oracle (drive ground truth + noise: plumbing tests and benchmarks only)
+        "checkpoint": None, "device": "cpu", "threads": None, "sat_size": 256, "sat_mpp": 0.32,
+        "oracle": {"sigma_xy": 0.3, "sigma_yaw": 0.005, "delay_s": 0.0},
+    },
+    "fusion": {},  # merged into fusion.default_conf
+    "sync": {"camera_tolerance_s": 0.02, "odom_wait_s": 0.25, "ring_size": 2},
+    "limits": {"max_payload_bytes": 8 << 20, "max_image_side": 4096, "max_future_s": 60.0},
+    "journal": {"path": "service_journal.sqlite"},  # ":memory:" disables restart recovery
+    "status": {"latency_window": 1000},
+    "ros2": {"enabled": False, "domain": 0, "frame_id": "map", "topics": {}},
+    # ros2.topics: vehicle -> {images: {cam: /topic}, gps: /topic, odom: /topic, pose: /topic}
+}
+
+
+def load_service_config(path: str | Path | None = None, overrides: Sequence[str] = (),
+                        update: Mapping[str, Any] | None = None) -> dict:
+    """Defaults <- YAML file <- ``update`` dict <- ``key=value`` overrides (all strict)."""
+    conf = copy.deepcopy(default_conf)
+    if path is not None:
+        with open(path) as f:
+            conf = merge_strict(conf, yaml.safe_load(f) or {})
+    if update:
+        conf = merge_strict(conf, update)
+    conf = merge_strict(conf, parse_overrides(overrides))
+    for name, v in conf["vehicles"].items():
+        conf["vehicles"][name] = merge_strict(conf["vehicle_defaults"], v or {}, f"vehicles.{name}.")
+    if conf["zenoh"]["mode"] not in ("peer", "client", "router"):
+        raise ConfigError(f"zenoh.mode must be peer, client or router, got {conf['zenoh']['mode']!r}")
+    return conf

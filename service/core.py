@@ -1,0 +1,233 @@
+"""Per-vehicle processing without any zenoh: validation, fusion, localization, journal.
+
+:class:`VehicleProcessor` turns validated measurements into fusion calls and output
+messages. The zenoh server (:mod:`service.server`) drives one per vehicle from a worker
+thread; offline processing (:func:`service.offline.process_drive`) drives the same class
+from a loop, so online and offline results agree by construction.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from pureacl.geometry import GeoOrigin, Pose2
+
+from .journal import Journal
+from .localizer import Localizer
+from .protocol import BadInput, GpsMsg, OdomMsg
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Output:
+    """A message to publish: ``stream`` is ``pose/fused`` or ``pose/visual``; ``body`` its JSON fields."""
+
+    stream: str
+    body: dict[str, Any]
+
+
+@dataclass
+class StreamClock:
+    """Last accepted stamp per stream and the newest stamp seen, for backwards/future checks."""
+
+    max_future_s: float
+    last: dict[str, float] = field(default_factory=dict)
+    newest: float | None = None
+
+    def check(self, stream: str, stamp: float) -> None:
+        prev = self.last.get(stream)
+        if prev is not None and stamp <= prev:
+            raise BadInput("stamp_backwards", f"{stream} stamp {stamp:.6f} is not after the previous {prev:.6f}")
+        if self.newest is not None and stamp > self.newest + self.max_future_s:
+            raise BadInput("stamp_future", f"{stream} stamp {stamp:.3f} lies {stamp - self.newest:.1f} s after the "
+                                           f"newest stamp (limit {self.max_future_s} s)")
+
+    def accept(self, stream: str, stamp: float) -> None:
+        self.last[stream] = stamp
+        self.newest = stamp if self.newest is None else max(self.newest, stamp)
+
+
+class VehicleProcessor:
+    """Fusion + localization of one vehicle; methods are called from one thread.
+
+    Args:
+        name: vehicle name.
+        engine: a ``fusion.FusionEngine`` (see docs/CONTRACTS.md "Fusion API").
+        localizer: a :class:`service.localizer.Localizer`.
+        origin: the ENU origin of ``engine`` and ``localizer``.
+        journal: measurement/pose journal (replayed by :meth:`restore`).
+        max_future_s: stamps further ahead of the newest stamp are rejected.
+    """
+
+    def __init__(self, name: str, engine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
+                 max_future_s: float = 60.0):
+        self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
+        self.clock = StreamClock(max_future_s)
+        self.counters: Counter = Counter()
+        self.rejected: Counter = Counter()  # fusion gate decisions by reason
+        self.published: set[float] = set()
+        self.lock = threading.Lock()  # guards the snapshots below (read by queryables)
+        self.trajectory_snapshot: tuple[np.ndarray, np.ndarray] = (np.zeros(0), np.zeros((0, 3)))
+        self.stats_snapshot: dict = {}
+
+    # restart ------------------------------------------------------------------------------
+    def restore(self) -> list[Output]:
+        """Replay the journal into the engine; returns fused poses journaled but never published."""
+        frames: dict[int, float] = {}
+        for rec in self.journal.measurements(self.name):
+            self._apply(rec)
+            if rec["type"] == "frame":
+                frames[rec["key"]] = rec["stamp"]
+            self.counters[f"restored_{rec['type']}"] += 1
+        self.engine.decisions()
+        self.published = set(self.journal.published_stamps(self.name, "fused"))
+        outs = []
+        last = max(self.published, default=-math.inf)
+        for key, stamp in sorted(frames.items()):
+            if stamp > last:  # in flight at the crash: journaled, never published
+                out = self._fused_output(key, stamp)
+                if out is not None and self._claim(out):
+                    outs.append(out)
+        self._snapshot()
+        return outs
+
+    def _apply(self, rec: dict) -> None:
+        t, stamp = rec["type"], rec["stamp"]
+        if t == "odom":
+            self.engine.add_odometry(stamp, rec["v"], rec["yaw_rate"], rec["var_v"], rec["var_w"])
+            self.clock.accept("odom", stamp)
+        elif t == "gps":
+            self.engine.add_gps(stamp, rec["lat"], rec["lon"], np.asarray(rec["cov"], float))
+            self.clock.accept("gps", stamp)
+        elif t == "frame":
+            key = self.engine.add_frame(stamp)
+            if key != rec["key"]:
+                raise RuntimeError(f"journal replay of {self.name}: frame key {key} != journaled {rec['key']}")
+            self.clock.accept("frame", stamp)
+        elif t == "visual":
+            self.engine.add_visual(rec["key"], _pose2(rec["pose"]), np.asarray(rec["cov_map"], float),
+                                   bool(rec["converged"]), rec.get("quality"))
+
+    # measurements -------------------------------------------------------------------------
+    def on_odom(self, m: OdomMsg) -> None:
+        self.clock.check("odom", m.stamp)
+        rec = {"type": "odom", "stamp": m.stamp, "v": m.v, "yaw_rate": m.yaw_rate, "var_v": m.var_v,
+               "var_w": m.var_yaw_rate}
+        self.journal.append(self.name, rec)
+        self._apply(rec)
+        self.counters["odom"] += 1
+
+    def on_gps(self, m: GpsMsg) -> None:
+        self.clock.check("gps", m.stamp)
+        rec = {"type": "gps", "stamp": m.stamp, "lat": m.lat, "lon": m.lon, "cov": m.cov_en.tolist()}
+        self.journal.append(self.name, rec)
+        self._apply(rec)
+        self.counters["gps"] += 1
+        self._count_decisions()
+
+    @property
+    def last_odom_stamp(self) -> float | None:
+        return self.clock.last.get("odom")
+
+    def on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
+        """Localize one camera set at ``stamp``, fuse it and return the messages to publish."""
+        self.clock.check("frame", stamp)
+        pred = self.engine.predict(stamp)
+        visual = None
+        if pred is not None:
+            T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
+            visual = self.localizer.localize(images, T_init, stamp)  # BadInput("map_coverage") propagates
+        key = self.engine.add_frame(stamp)
+        recs = [{"type": "frame", "stamp": stamp, "key": key}]
+        if visual is not None:
+            recs.append({"type": "visual", "stamp": stamp, "key": key, "pose": visual.pose.tolist(),
+                         "cov_map": visual.cov_map.tolist(), "converged": visual.converged,
+                         "quality": visual.quality})
+        self.journal.append(self.name, *recs)
+        self.clock.accept("frame", stamp)
+        outs = []
+        if visual is not None:
+            gate = self.engine.add_visual(key, _pose2(visual.pose), visual.cov_map, visual.converged, visual.quality)
+            outs.append(Output("pose/visual", self._visual_body(stamp, visual, T_init, gate)))
+        else:
+            self.counters["frames_without_prior"] += 1
+        self.counters["frames"] += 1
+        self._count_decisions()
+        fused = self._fused_output(key, stamp)
+        if fused is not None and self._claim(fused):
+            outs.append(fused)
+        self._snapshot()
+        return outs
+
+    # outputs ------------------------------------------------------------------------------
+    def _claim(self, out: Output) -> bool:
+        stamp = out.body["stamp"]
+        if stamp in self.published or not self.journal.record_pose(self.name, "fused", stamp, out.body):
+            self.counters["duplicate_outputs_suppressed"] += 1
+            return False
+        self.published.add(stamp)
+        return True
+
+    def _fused_output(self, key: int, stamp: float) -> Output | None:
+        est = self.engine.estimate(key)
+        if est is None:
+            return None
+        x, y, yaw = (float(v) for v in est[0].data.detach().double().cpu().reshape(3))
+        cov = np.asarray(est[1], float)
+        if not (np.isfinite([x, y, yaw]).all() and np.isfinite(cov).all()):
+            return None
+        lat, lon, _ = self.origin.from_enu(x, y)
+        return Output("pose/fused", {
+            "type": "pose_fused", "vehicle": self.name, "stamp": stamp, "key": key, "x": x, "y": y, "yaw": yaw,
+            "lat": float(lat), "lon": float(lon), "cov": cov.tolist(), "cov_frame": "map",
+            "frame": "enu", "origin": self.origin.to_dict()})
+
+    def _visual_body(self, stamp: float, visual, T_init: np.ndarray, gate) -> dict:
+        accepted = bool(getattr(gate, "accepted", False))
+        self.counters["visual_accepted" if accepted else "visual_rejected"] += 1
+        maha = getattr(gate, "mahalanobis", None)
+        return {"type": "pose_visual", "vehicle": self.name, "stamp": stamp,
+                "x": float(visual.pose[0]), "y": float(visual.pose[1]), "yaw": float(visual.pose[2]),
+                "cov": visual.cov_map.tolist(), "cov_frame": "map", "converged": bool(visual.converged),
+                "quality": {k: _finite(v) for k, v in visual.quality.items()}, "accepted": accepted,
+                "reason": getattr(gate, "reason", None),
+                "mahalanobis": _finite(maha) if maha is not None else None, "init": [float(v) for v in T_init]}
+
+    def _count_decisions(self) -> None:
+        for g in self.engine.decisions():
+            if not g.accepted and g.reason != "pending":
+                self.rejected[f"{g.kind}:{g.reason}"] += 1
+
+    def _snapshot(self) -> None:
+        stamps, poses = self.engine.trajectory()
+        stats = dict(self.engine.stats())
+        with self.lock:
+            self.trajectory_snapshot = (np.asarray(stamps, float).copy(), np.asarray(poses, float).copy())
+            self.stats_snapshot = stats
+
+    def trajectory_body(self) -> dict:
+        with self.lock:
+            stamps, poses = self.trajectory_snapshot
+        return {"type": "trajectory", "vehicle": self.name, "frame": "enu", "origin": self.origin.to_dict(),
+                "poses": [[float(s), *(float(v) for v in p)] for s, p in zip(stamps, poses)]}
+
+
+def _pose2(xyyaw) -> Pose2:
+    return Pose2(torch.as_tensor(np.asarray(xyyaw, np.float64)))
+
+
+def _finite(v) -> float | None:
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None

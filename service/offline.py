@@ -1,0 +1,62 @@
+"""The same drive processed without zenoh, through the same :class:`~service.core.VehicleProcessor`.
+
+This is the reference the end-to-end test and the benchmarks compare the service against.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .config import load_service_config
+from .core import Output, VehicleProcessor
+from .drive import events, find_drive
+from .journal import Journal
+from .protocol import BadInput, GpsMsg, Limits, OdomMsg, decode_image
+from .replay import image_payload
+from .server import default_engine_factory, default_localizer_factory
+from .vehicles import load_vehicle_setup
+
+
+def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = "car1", drive: str | None = None,
+                  max_frames: int | None = None, localizer_factory=None, engine_factory=None,
+                  encoding: str = "jpeg") -> dict:
+    """Run one vehicle's processing over a drive log in stamp order, every frame, no drops.
+
+    Images go through the same wire encoding as ``pureacl replay`` (``encoding``) so that the
+    offline and online runs see identical pixels.
+
+    Returns:
+        dict with ``stamps`` [K], ``poses`` [K, 3] (the engine's smoothed trajectory),
+        ``fused`` (list of pose_fused bodies as published online) and ``errors`` (codes).
+    """
+    drive_dir = find_drive(dataset, drive)
+    if conf is None:
+        conf = load_service_config(update={"vehicles": {vehicle: {"calibration": str(drive_dir / "meta.json")}}})
+    setup = load_vehicle_setup(conf["vehicles"][vehicle], conf)
+    engine = (engine_factory or default_engine_factory)(vehicle, setup, conf)
+    localizer = (localizer_factory or default_localizer_factory)(vehicle, setup, conf)
+    journal = Journal(":memory:")
+    proc = VehicleProcessor(vehicle, engine, localizer, setup.origin, journal, conf["limits"]["max_future_s"])
+    limits = Limits(conf["limits"]["max_payload_bytes"], conf["limits"]["max_image_side"])
+    fused: list[dict] = []
+    errors: list[str] = []
+    for ev in events(drive_dir, max_frames):
+        d = ev.data
+        try:
+            if ev.kind == "odom":
+                proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
+            elif ev.kind == "gps":
+                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
+                proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d.get("alt", 0.0), cov))
+            else:
+                images = {c: decode_image(image_payload(ev.stamp, c, p, encoding), limits).image
+                          for c, p in d["images"].items()}
+                outs: list[Output] = proc.on_camera_set(ev.stamp, images)
+                fused += [o.body for o in outs if o.stream == "pose/fused"]
+        except BadInput as e:
+            errors.append(e.code)
+    stamps, poses = engine.trajectory()
+    journal.close()
+    return {"stamps": np.asarray(stamps), "poses": np.asarray(poses), "fused": fused, "errors": errors}

@@ -1,0 +1,350 @@
+"""Wire protocol v1 of the localization service (documented in ``docs/PROTOCOL.md``).
+
+Every message is ``header + b"\\n" + body``: ``header`` is one line of compact UTF-8 JSON (an
+object with at least ``"v"`` (schema version) and ``"type"``), ``body`` is an optional binary
+payload (encoded or raw image bytes). JSON messages without a body may omit the newline.
+Any zenoh client in any language can split at the first ``\\n`` and parse JSON.
+
+Decoders validate everything and raise :class:`BadInput` with a stable ``code`` that the
+service counts in its status and reports on the ``errors`` topic.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+SCHEMA_VERSION = 1
+RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
+CODED_ENCODINGS = ("jpeg", "png")
+
+
+class BadInput(ValueError):
+    """A rejected input message; ``code`` is one of :data:`ERROR_CODES`."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+
+ERROR_CODES = (
+    "oversized", "schema_version", "malformed", "image_decode", "image_size", "image_encoding",
+    "gps_range", "nonfinite", "stamp_backwards", "stamp_future", "unknown_camera", "unknown_vehicle",
+    "map_coverage", "internal",
+)
+
+
+# keys ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Keys:
+    """Key expressions of one vehicle under ``prefix`` (e.g. ``pureacl/v1``)."""
+
+    prefix: str
+    vehicle: str
+
+    @property
+    def base(self) -> str:
+        return f"{self.prefix}/{self.vehicle}"
+
+    def image(self, cam: str) -> str:
+        return f"{self.base}/camera/{cam}/image"
+
+    def calibration(self, cam: str) -> str:
+        return f"{self.base}/camera/{cam}/calibration"
+
+    @property
+    def gps(self) -> str:
+        return f"{self.base}/gps"
+
+    @property
+    def odom(self) -> str:
+        return f"{self.base}/odom"
+
+    @property
+    def pose_fused(self) -> str:
+        return f"{self.base}/pose/fused"
+
+    @property
+    def pose_visual(self) -> str:
+        return f"{self.base}/pose/visual"
+
+    @property
+    def status(self) -> str:
+        return f"{self.base}/status"
+
+    @property
+    def trajectory(self) -> str:
+        return f"{self.base}/trajectory"
+
+    @property
+    def errors(self) -> str:
+        return f"{self.base}/errors"
+
+    @property
+    def alive(self) -> str:
+        return f"{self.base}/alive"
+
+
+def parse_key(prefix: str, key: str) -> tuple[str, str, str | None]:
+    """``<prefix>/<vehicle>/<stream...>`` -> (vehicle, stream, camera or None).
+
+    stream is ``image``, ``calibration``, ``gps`` or ``odom``; raises :class:`BadInput`.
+    """
+    if not key.startswith(prefix + "/"):
+        raise BadInput("malformed", f"key {key!r} is not under {prefix!r}")
+    parts = key[len(prefix) + 1:].split("/")
+    if len(parts) == 2 and parts[1] in ("gps", "odom"):
+        return parts[0], parts[1], None
+    if len(parts) == 4 and parts[1] == "camera" and parts[3] in ("image", "calibration"):
+        return parts[0], parts[3], parts[2]
+    raise BadInput("malformed", f"key {key!r} is not an input stream")
+
+
+# framing ------------------------------------------------------------------------------------
+def pack(header: dict[str, Any], body: bytes = b"") -> bytes:
+    """Header dict (``v`` added) + optional binary body -> wire bytes."""
+    head = json.dumps({"v": SCHEMA_VERSION, **header}, separators=(",", ":"), allow_nan=False)
+    return head.encode() + b"\n" + body if body else head.encode()
+
+
+def unpack(payload: bytes, expect_type: str, max_bytes: int) -> tuple[dict[str, Any], bytes]:
+    """Wire bytes -> (header, body); checks size, JSON, schema version and type."""
+    if len(payload) > max_bytes:
+        raise BadInput("oversized", f"{expect_type} payload of {len(payload)} bytes exceeds the limit {max_bytes}")
+    head, _, body = bytes(payload).partition(b"\n")
+    try:
+        header = json.loads(head.decode("utf-8"), parse_constant=_reject_constant)
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
+        raise BadInput("malformed", f"{expect_type} header is not JSON: {e}") from None
+    if not isinstance(header, dict):
+        raise BadInput("malformed", f"{expect_type} header is not a JSON object")
+    if header.get("v") != SCHEMA_VERSION:
+        raise BadInput("schema_version", f"{expect_type} has schema version {header.get('v')!r}, "
+                                         f"this service speaks {SCHEMA_VERSION}")
+    if header.get("type") != expect_type:
+        raise BadInput("malformed", f"expected type {expect_type!r}, got {header.get('type')!r}")
+    return header, body
+
+
+def _reject_constant(name: str) -> float:
+    raise BadInput("nonfinite", f"non-finite number {name} in message")
+
+
+def _number(header: dict, key: str, what: str) -> float:
+    value = header.get(key)
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise BadInput("malformed", f"{what}.{key} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise BadInput("nonfinite", f"{what}.{key} is {value}")
+    return value
+
+
+def _matrix(header: dict, key: str, n: int, what: str) -> np.ndarray:
+    value = header.get(key)
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise BadInput("malformed", f"{what}.{key} must be a {n}x{n} matrix") from None
+    if m.shape != (n, n):
+        raise BadInput("malformed", f"{what}.{key} must be {n}x{n}, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise BadInput("nonfinite", f"{what}.{key} has non-finite entries")
+    if not np.allclose(m, m.T, atol=1e-9) or np.linalg.eigvalsh(m).min() <= 0:
+        raise BadInput("malformed", f"{what}.{key} is not symmetric positive definite")
+    return m
+
+
+# messages -----------------------------------------------------------------------------------
+@dataclass
+class ImageMsg:
+    stamp: float
+    camera: str
+    image: np.ndarray  # uint8 [H, W, 3] RGB
+
+
+@dataclass
+class GpsMsg:
+    stamp: float
+    lat: float
+    lon: float
+    alt: float
+    cov_en: np.ndarray  # [2, 2] m^2, east/north
+
+
+@dataclass
+class OdomMsg:
+    stamp: float
+    v: float  # body forward speed, m/s
+    yaw_rate: float  # rad/s, CCW
+    var_v: float
+    var_yaw_rate: float
+
+
+@dataclass
+class CalibrationMsg:
+    camera: str
+    K: np.ndarray  # [3, 3]
+    width: int
+    height: int
+    T_cam2body: np.ndarray  # [4, 4]
+
+
+@dataclass
+class Limits:
+    """Validation limits (from the service config ``limits`` section)."""
+
+    max_payload_bytes: int = 8 << 20
+    max_image_side: int = 4096
+    extra: dict = field(default_factory=dict)
+
+
+def encode_image(stamp: float, camera: str, image_rgb: np.ndarray, encoding: str = "jpeg",
+                 quality: int = 90) -> bytes:
+    """uint8 [H, W, 3] RGB -> wire bytes (``jpeg``/``png`` coded or raw ``rgb8``)."""
+    h, w = image_rgb.shape[:2]
+    if encoding in CODED_ENCODINGS:
+        ext, params = (".jpg", [cv2.IMWRITE_JPEG_QUALITY, quality]) if encoding == "jpeg" else (".png", [])
+        ok, buf = cv2.imencode(ext, cv2.cvtColor(image_rgb, cv2.COLOR_RGB2BGR), params)
+        if not ok:
+            raise ValueError("image encoding failed")
+        body = buf.tobytes()
+    elif encoding == "rgb8":
+        body = np.ascontiguousarray(image_rgb, dtype=np.uint8).tobytes()
+    else:
+        raise ValueError(f"unsupported encoding {encoding!r}")
+    return pack({"type": "image", "stamp": float(stamp), "camera": camera, "encoding": encoding,
+                 "width": int(w), "height": int(h)}, body)
+
+
+def decode_image(payload: bytes, limits: Limits) -> ImageMsg:
+    """Wire bytes -> :class:`ImageMsg` (RGB uint8); rejects corrupt, truncated or mis-sized images."""
+    return decode_image_body(*parse_image_header(payload, limits), limits)
+
+
+def parse_image_header(payload: bytes, limits: Limits) -> tuple[dict[str, Any], bytes]:
+    """Cheap first stage of :func:`decode_image`: validated header (``stamp`` a float) and raw body."""
+    header, body = unpack(payload, "image", limits.max_payload_bytes)
+    header["stamp"] = _number(header, "stamp", "image")
+    camera = header.get("camera")
+    if not isinstance(camera, str) or not camera:
+        raise BadInput("malformed", "image.camera must be a non-empty string")
+    w, h = header.get("width"), header.get("height")
+    if not (isinstance(w, int) and isinstance(h, int)) or isinstance(w, bool) or isinstance(h, bool):
+        raise BadInput("malformed", "image.width and image.height must be integers")
+    if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side):
+        raise BadInput("image_size", f"image size {w}x{h} outside 1..{limits.max_image_side}")
+    enc = header.get("encoding")
+    if enc not in RAW_ENCODINGS and enc not in CODED_ENCODINGS:
+        raise BadInput("image_encoding", f"unknown image encoding {enc!r}; use one of "
+                                         f"{sorted(RAW_ENCODINGS) + list(CODED_ENCODINGS)}")
+    return header, body
+
+
+def decode_image_body(header: dict[str, Any], body: bytes, limits: Limits) -> ImageMsg:
+    """Second stage of :func:`decode_image`: pixels of a header from :func:`parse_image_header`."""
+    enc, w, h = header["encoding"], header["width"], header["height"]
+    image = _decode_raw(body, enc, w, h) if enc in RAW_ENCODINGS else _decode_coded(body, enc)
+    if image.shape[:2] != (h, w):
+        raise BadInput("image_size", f"image decodes to {image.shape[1]}x{image.shape[0]}, header says {w}x{h}")
+    return ImageMsg(header["stamp"], header["camera"], image)
+
+
+def _decode_raw(body: bytes, enc: str, w: int, h: int) -> np.ndarray:
+    c = RAW_ENCODINGS[enc]
+    if len(body) != w * h * c:
+        raise BadInput("image_size", f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
+    a = np.frombuffer(body, np.uint8).reshape(h, w, c)
+    if enc == "mono8":
+        return np.repeat(a, 3, axis=2)
+    return a[..., ::-1].copy() if enc == "bgr8" else a.copy()
+
+
+def _decode_coded(body: bytes, enc: str) -> np.ndarray:
+    magic = {"jpeg": b"\xff\xd8", "png": b"\x89PNG"}[enc]
+    if not body.startswith(magic):
+        raise BadInput("image_decode", f"body is not a {enc} stream")
+    if enc == "jpeg" and not body.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise BadInput("image_decode", "jpeg stream is truncated (no end-of-image marker)")
+    if enc == "png" and b"IEND" not in body[-16:]:
+        raise BadInput("image_decode", "png stream is truncated (no IEND chunk)")
+    img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
+    if img is None:
+        raise BadInput("image_decode", f"corrupt {enc} image")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def encode_gps(stamp: float, lat: float, lon: float, alt: float, cov_en) -> bytes:
+    return pack({"type": "gps", "stamp": float(stamp), "lat": float(lat), "lon": float(lon), "alt": float(alt),
+                 "cov": np.asarray(cov_en, float).reshape(2, 2).tolist()})
+
+
+def decode_gps(payload: bytes, limits: Limits) -> GpsMsg:
+    """Wire bytes -> :class:`GpsMsg`; rejects NaN/inf and out-of-range fixes."""
+    header, _ = unpack(payload, "gps", limits.max_payload_bytes)
+    stamp = _number(header, "stamp", "gps")
+    lat, lon, alt = (_number(header, k, "gps") for k in ("lat", "lon", "alt"))
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise BadInput("gps_range", f"gps lat/lon ({lat}, {lon}) out of range")
+    if not (-1000.0 <= alt <= 20000.0):
+        raise BadInput("gps_range", f"gps alt {alt} m out of range [-1000, 20000]")
+    cov = _matrix(header, "cov", 2, "gps")
+    if np.sqrt(np.diag(cov)).max() > 1e4:
+        raise BadInput("gps_range", "gps standard deviation above 10 km")
+    return GpsMsg(stamp, lat, lon, alt, cov)
+
+
+def encode_odom(stamp: float, v: float, yaw_rate: float, var_v: float, var_yaw_rate: float) -> bytes:
+    return pack({"type": "odom", "stamp": float(stamp), "v": float(v), "yaw_rate": float(yaw_rate),
+                 "var_v": float(var_v), "var_yaw_rate": float(var_yaw_rate)})
+
+
+def decode_odom(payload: bytes, limits: Limits) -> OdomMsg:
+    """Wire bytes -> :class:`OdomMsg` (twist form: forward speed and yaw rate with variances)."""
+    header, _ = unpack(payload, "odom", limits.max_payload_bytes)
+    stamp = _number(header, "stamp", "odom")
+    v, w, var_v, var_w = (_number(header, k, "odom") for k in ("v", "yaw_rate", "var_v", "var_yaw_rate"))
+    if abs(v) > 100.0 or abs(w) > 10.0:
+        raise BadInput("malformed", f"odom speed {v} m/s or yaw rate {w} rad/s out of range")
+    if var_v <= 0 or var_w <= 0:
+        raise BadInput("malformed", "odom variances must be positive")
+    return OdomMsg(stamp, v, w, var_v, var_w)
+
+
+def encode_calibration(camera: str, K, width: int, height: int, T_cam2body) -> bytes:
+    return pack({"type": "calibration", "camera": camera, "K": np.asarray(K, float).tolist(),
+                 "width": int(width), "height": int(height), "T_cam2body": np.asarray(T_cam2body, float).tolist()})
+
+
+def decode_calibration(payload: bytes, limits: Limits) -> CalibrationMsg:
+    header, _ = unpack(payload, "calibration", limits.max_payload_bytes)
+    camera = header.get("camera")
+    if not isinstance(camera, str) or not camera:
+        raise BadInput("malformed", "calibration.camera must be a non-empty string")
+    try:
+        K = np.asarray(header["K"], float)
+        T = np.asarray(header["T_cam2body"], float)
+        w, h = int(header["width"]), int(header["height"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise BadInput("malformed", f"calibration: {e}") from None
+    if K.shape != (3, 3) or T.shape != (4, 4) or not (np.isfinite(K).all() and np.isfinite(T).all()):
+        raise BadInput("malformed", "calibration needs a finite 3x3 K and 4x4 T_cam2body")
+    if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side) or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise BadInput("malformed", "calibration size or focal length invalid")
+    return CalibrationMsg(camera, K, w, h, T)
+
+
+def encode_error(vehicle: str, code: str, message: str, key: str, stamp: float | None = None) -> bytes:
+    return pack({"type": "error", "vehicle": vehicle, "code": code, "message": message, "key": key,
+                 "stamp": stamp})
+
+
+def decode_json(payload: bytes, expect_type: str, max_bytes: int = 64 << 20) -> dict[str, Any]:
+    """Output messages (poses, status, trajectory, errors) -> header dict."""
+    return unpack(payload, expect_type, max_bytes)[0]

@@ -1,0 +1,413 @@
+"""The zenoh localization service: subscribers that only enqueue, one worker thread per vehicle.
+
+Delivery semantics:
+    * camera images go to a bounded :class:`~service.buffers.Ring` per camera that keeps the
+      newest frames (overflow and stale frames are counted as dropped);
+    * GPS, odometry and calibration go to an unbounded FIFO per vehicle (lossless);
+    * every subscriber uses a callback handler that returns in microseconds, so no undrained
+      FIFO can stall the session's receive thread.
+
+Each vehicle's worker drains its FIFO in order, then localizes the newest complete camera set
+and publishes the fused and visual poses. Queryables answer from snapshots the workers keep.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import threading
+import time
+from collections import Counter, deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from pureacl.geometry import GeoOrigin
+
+from . import protocol as P
+from . import ros2
+from .buffers import CameraSetAssembler, Frame, Ring
+from .core import Output, VehicleProcessor
+from .journal import Journal
+from .localizer import Localizer, Rig, build_model_localizer
+from .synthetic import OracleLocalizer
+from .vehicles import VehicleSetup, load_vehicle_setup
+from .zconf import make_zenoh_config
+
+log = logging.getLogger(__name__)
+
+LocalizerFactory = Callable[[str, VehicleSetup, dict], Localizer]
+EngineFactory = Callable[[str, VehicleSetup, dict], object]
+
+
+def default_engine_factory(name: str, setup: VehicleSetup, conf: dict):
+    from fusion.engine import FusionEngine  # imported here: replay/echo/healthcheck need no gtsam
+
+    return FusionEngine(conf["fusion"], setup.origin)
+
+
+def default_localizer_factory(name: str, setup: VehicleSetup, conf: dict) -> Localizer:
+    if conf["localizer"]["kind"] == "oracle":
+        if setup.drive_dir is None:
+            raise ValueError("localizer.kind oracle needs the vehicle's calibration to be a drive meta.json")
+        return OracleLocalizer(setup.drive_dir, **conf["localizer"]["oracle"])
+    return build_model_localizer(setup, conf)
+
+
+@dataclass
+class _Item:
+    stream: str  # gps | odom | calibration | ros_gps | ros_odom
+    key: str
+    payload: bytes
+    camera: str | None
+    arrival: float
+
+
+class VehicleWorker:
+    """Queues, camera-set assembly and the processing thread of one vehicle."""
+
+    def __init__(self, svc: Service, name: str, proc: VehicleProcessor, rig: Rig):
+        self.svc, self.name, self.proc, self.rig = svc, name, proc, rig
+        sync = svc.conf["sync"]
+        self.fifo: queue.SimpleQueue = queue.SimpleQueue()
+        self.rings = {c: Ring(sync["ring_size"]) for c in rig.names}
+        self.assembler = CameraSetAssembler(rig.names, sync["camera_tolerance_s"], keep=sync["ring_size"])
+        self.wake = threading.Event()
+        self.keys = P.Keys(svc.conf["prefix"], name)
+        self.latency_ms: deque = deque(maxlen=svc.conf["status"]["latency_window"])
+        self.compute_ms: deque = deque(maxlen=svc.conf["status"]["latency_window"])
+        self.errors: Counter = Counter()
+        self.bad_images = 0
+        self.sets_handled = 0  # camera sets taken (processed or rejected), for lockstep replays
+        self.thread = threading.Thread(target=self._run, name=f"pureacl-{name}", daemon=True)
+
+    # called from zenoh callbacks: enqueue only ---------------------------------------------
+    def put_image(self, camera: str, payload: bytes, key: str, ros: bool) -> None:
+        self.rings[camera].push((payload, key, time.monotonic(), ros))
+        self.wake.set()
+
+    def put(self, item: _Item) -> None:
+        self.fifo.put(item)
+        self.wake.set()
+
+    # worker thread -------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self.svc.stop.is_set():
+            self.wake.wait(0.05)
+            self.wake.clear()
+            try:
+                self._drain_fifo()
+                self._collect_images()
+                self._process_newest_set()
+            except Exception as e:  # a bug must not kill the vehicle: report and go on
+                log.exception("worker %s", self.name)
+                self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", self.keys.base)
+
+    def _drain_fifo(self) -> None:
+        while True:
+            try:
+                item = self.fifo.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self._handle(item)
+            except P.BadInput as e:
+                self.svc.report(self.name, e.code, e.message, item.key)
+
+    def _handle(self, item: _Item) -> None:
+        lim = self.svc.limits
+        if item.stream == "gps":
+            self.proc.on_gps(P.decode_gps(item.payload, lim))
+        elif item.stream == "odom":
+            self.proc.on_odom(P.decode_odom(item.payload, lim))
+        elif item.stream == "calibration":
+            self._calibrate(P.decode_calibration(item.payload, lim))
+        elif item.stream == "ros_gps":
+            stamp, lat, lon, alt, cov = ros2.cdr_to_navsatfix(item.payload)
+            self.proc.on_gps(P.decode_gps(P.encode_gps(stamp, lat, lon, alt, cov), lim))
+        elif item.stream == "ros_odom":
+            o = ros2.cdr_to_odometry(item.payload)
+            self.proc.on_odom(P.decode_odom(P.encode_odom(o["stamp"], o["v"], o["yaw_rate"], o["var_v"],
+                                                          o["var_yaw_rate"]), lim))
+
+    def _calibrate(self, c: P.CalibrationMsg) -> None:
+        if c.camera not in self.rig.names:
+            raise P.BadInput("unknown_camera", f"calibration for camera {c.camera!r}; rig has {self.rig.names}")
+        self.rig.K[c.camera], self.rig.size[c.camera], self.rig.T_cam2body[c.camera] = c.K, (c.width, c.height), \
+            c.T_cam2body
+        if hasattr(self.proc.localizer, "set_rig"):
+            self.proc.localizer.set_rig(self.rig)
+
+    def _collect_images(self) -> None:
+        for cam, ring in self.rings.items():
+            for payload, key, arrival, ros in ring.drain():
+                try:
+                    header, body = self._image_header(payload, ros)
+                except P.BadInput as e:
+                    self.svc.report(self.name, e.code, e.message, key)
+                    self.bad_images += 1
+                    continue
+                if not ros and header["camera"] != cam:
+                    self.svc.report(self.name, "unknown_camera", f"image header camera {header['camera']!r} "
+                                                                 f"published on the key of camera {cam!r}", key)
+                    self.bad_images += 1
+                    continue
+                self.assembler.add(Frame(cam, header["stamp"], (header, body, key, ros), arrival))
+
+    def _image_header(self, payload: bytes, ros: bool) -> tuple[dict, object]:
+        if not ros:
+            return P.parse_image_header(payload, self.svc.limits)
+        stamp, frame_id, rgb = ros2.cdr_to_image(payload)
+        return {"stamp": stamp, "camera": frame_id, "width": rgb.shape[1], "height": rgb.shape[0]}, rgb
+
+    def _process_newest_set(self) -> None:
+        found = self.assembler.newest()
+        if found is None:
+            return
+        stamp, frames = found
+        wait = self.svc.conf["sync"]["odom_wait_s"]
+        last_odom = self.proc.last_odom_stamp
+        oldest = min(f.arrival for f in frames.values())
+        if wait > 0 and (last_odom is None or last_odom < stamp) and time.monotonic() - oldest < wait:
+            return  # odometry for this stamp is probably still on its way
+        self.assembler.take(stamp, frames)
+        self.sets_handled += 1
+        try:
+            images = {c: self._decode(f) for c, f in frames.items()}
+            t0 = time.monotonic()
+            outs = self.proc.on_camera_set(stamp, images)
+        except P.BadInput as e:
+            self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
+            return
+        done = time.monotonic()
+        self.compute_ms.append(1e3 * (done - t0))
+        self._publish(outs)
+        if any(o.stream == "pose/fused" for o in outs):
+            self.latency_ms.append(1e3 * (time.monotonic() - max(f.arrival for f in frames.values())))
+
+    def _decode(self, f: Frame) -> np.ndarray:
+        header, body, key, ros = f.payload
+        image = body if ros else P.decode_image_body(header, body, self.svc.limits).image
+        w, h = self.rig.size[f.camera]
+        if image.shape[:2] != (h, w):
+            raise P.BadInput("image_size", f"camera {f.camera} image is {image.shape[1]}x{image.shape[0]}, "
+                                           f"calibrated for {w}x{h}")
+        return image
+
+    def _publish(self, outs: list[Output]) -> None:
+        for o in outs:
+            key = self.keys.pose_fused if o.stream == "pose/fused" else self.keys.pose_visual
+            self.svc.session.put(key, P.pack(o.body))
+            if o.stream == "pose/fused":
+                self.svc.publish_ros_pose(self.name, o.body)
+
+    def dropped(self) -> int:
+        return self.assembler.dropped + sum(r.dropped for r in self.rings.values())
+
+    def status(self) -> dict:
+        lat = np.asarray(self.latency_ms, float)
+        comp = np.asarray(self.compute_ms, float)
+        with self.proc.lock:
+            fusion_stats = {k: v for k, v in self.proc.stats_snapshot.items() if isinstance(v, int | float | str)}
+        return {"counters": dict(self.proc.counters), "errors": dict(self.errors), "rejected": dict(self.proc.rejected),
+                "dropped_frames": self.dropped(), "queued": {"fifo": self.fifo.qsize(),
+                                                             "images": sum(len(r) for r in self.rings.values())},
+                "latency_ms": _summary(lat), "compute_ms": _summary(comp), "fusion": fusion_stats,
+                "alive": self.thread.is_alive(),
+                "sets_handled": self.sets_handled + (self.bad_images + self.dropped()) // len(self.rig.names)}
+
+
+def _summary(a: np.ndarray) -> dict:
+    if a.size == 0:
+        return {"n": 0, "median": None, "p95": None}
+    return {"n": int(a.size), "median": float(np.median(a)), "p95": float(np.percentile(a, 95))}
+
+
+class Service:
+    """All vehicles of one instance on one zenoh session. Use as a context manager or call close()."""
+
+    def __init__(self, conf: dict, localizer_factory: LocalizerFactory | None = None,
+                 engine_factory: EngineFactory | None = None):
+        self.conf = conf
+        self.limits = P.Limits(conf["limits"]["max_payload_bytes"], conf["limits"]["max_image_side"])
+        self.stop = threading.Event()
+        self.started = time.monotonic()
+        self.errors: Counter = Counter()
+        self.journal = Journal(conf["journal"]["path"])
+        self.session: zenoh.Session | None = None
+        self._decls: list = []
+        self._ros_pubs: dict[str, tuple[str, int]] = {}
+        self.workers: dict[str, VehicleWorker] = {}
+        localizer_factory = localizer_factory or default_localizer_factory
+        engine_factory = engine_factory or default_engine_factory
+        self._restored: dict[str, list[Output]] = {}
+        for name, vconf in conf["vehicles"].items():
+            setup = load_vehicle_setup(vconf, conf)
+            proc = VehicleProcessor(name, engine_factory(name, setup, conf), localizer_factory(name, setup, conf),
+                                    setup.origin, self.journal, conf["limits"]["max_future_s"])
+            self._restored[name] = proc.restore()
+            self.workers[name] = VehicleWorker(self, name, proc, setup.rig)
+        if conf["ros2"]["enabled"]:
+            ros2.warm_up()
+
+    # lifecycle -----------------------------------------------------------------------------
+    def start(self) -> Service:
+        self.session = zenoh.open(make_zenoh_config(self.conf["zenoh"]))
+        prefix = self.conf["prefix"]
+        for shard in self.conf["shard"]:
+            for tail in ("camera/*/image", "camera/*/calibration", "gps", "odom"):
+                self._decls.append(self.session.declare_subscriber(f"{prefix}/{shard}/{tail}", self._on_sample))
+        inst = f"{prefix}/_service/{self.conf['instance']}"
+        self._decls.append(self.session.declare_queryable(f"{inst}/status", self._on_status_query))
+        self._decls.append(self.session.liveliness().declare_token(f"{inst}/alive"))
+        for w in self.workers.values():
+            self._decls.append(self.session.declare_queryable(w.keys.status, self._on_status_query))
+            self._decls.append(self.session.declare_queryable(w.keys.trajectory, self._on_trajectory_query))
+            self._decls.append(self.session.liveliness().declare_token(w.keys.alive))
+        self._declare_ros()
+        for name, w in self.workers.items():
+            w._publish(self._restored.pop(name, []))
+            w.thread.start()
+        log.info("service %s serving %s under %s", self.conf["instance"], sorted(self.workers), prefix)
+        return self
+
+    def close(self) -> None:
+        self.stop.set()
+        for w in self.workers.values():
+            w.wake.set()
+            if w.thread.is_alive():
+                w.thread.join(timeout=10)
+        for d in reversed(self._decls):
+            try:
+                d.undeclare()
+            except Exception:  # noqa: BLE001 - already gone at shutdown
+                pass
+        self._decls.clear()
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+        self.journal.close()
+
+    def __enter__(self) -> Service:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # callbacks (enqueue only) --------------------------------------------------------------
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        payload = sample.payload.to_bytes()
+        try:
+            vehicle, stream, camera = P.parse_key(self.conf["prefix"], key)
+        except P.BadInput as e:
+            self.report("_unknown", e.code, e.message, key)
+            return
+        w = self.workers.get(vehicle)
+        if w is None:
+            self.report(vehicle, "unknown_vehicle", f"vehicle {vehicle!r} is not served by instance "
+                                                    f"{self.conf['instance']} (serves {sorted(self.workers)})", key)
+        elif len(payload) > self.limits.max_payload_bytes:
+            self.report(vehicle, "oversized", f"{stream} payload of {len(payload)} bytes exceeds the limit "
+                                              f"{self.limits.max_payload_bytes}", key)
+        elif stream == "image":
+            if camera not in w.rings:
+                self.report(vehicle, "unknown_camera", f"camera {camera!r} is not in the rig {w.rig.names}", key)
+            else:
+                w.put_image(camera, payload, key, ros=False)
+        else:
+            w.put(_Item(stream, key, payload, camera, time.monotonic()))
+
+    def report(self, vehicle: str, code: str, message: str, key: str, stamp: float | None = None) -> None:
+        """Count, log and publish one rejected input on ``<prefix>/<vehicle>/errors``."""
+        self.errors[code] += 1
+        if vehicle in self.workers:
+            self.workers[vehicle].errors[code] += 1
+        log.warning("rejected input on %s: %s: %s", key, code, message)
+        if self.session is not None:
+            try:
+                self.session.put(P.Keys(self.conf["prefix"], vehicle).errors,
+                                 P.encode_error(vehicle, code, message, key, stamp))
+            except Exception:  # noqa: BLE001 - e.g. an unpublishable vehicle chunk; counted and logged above
+                log.warning("could not publish error for %s", key)
+
+    def status(self) -> dict:
+        vehicles = {n: w.status() for n, w in self.workers.items()}
+        healthy = all(v["alive"] for v in vehicles.values())
+        return {"type": "status", "instance": self.conf["instance"], "health": "ok" if healthy else "degraded",
+                "uptime_s": time.monotonic() - self.started, "errors": dict(self.errors), "vehicles": vehicles,
+                "journal": self.conf["journal"]["path"]}
+
+    def _on_status_query(self, query: zenoh.Query) -> None:
+        status = self.status()
+        parts = str(query.key_expr).split("/")
+        if parts[-2] in self.workers and parts[-3] != "_service":
+            status["vehicles"] = {parts[-2]: status["vehicles"][parts[-2]]}
+        query.reply(query.key_expr, P.pack(status))
+
+    def _on_trajectory_query(self, query: zenoh.Query) -> None:
+        name = str(query.key_expr).split("/")[-2]
+        w = self.workers.get(name)
+        if w is not None:
+            query.reply(query.key_expr, P.pack(w.proc.trajectory_body()))
+
+    # ROS 2 ---------------------------------------------------------------------------------
+    def _declare_ros(self) -> None:
+        rc = self.conf["ros2"]
+        if not rc["enabled"]:
+            return
+        for vehicle, topics in rc["topics"].items():
+            w = self.workers.get(vehicle)
+            if w is None:
+                raise ValueError(f"ros2.topics names vehicle {vehicle!r}, which this instance does not serve")
+            for cam, topic in (topics.get("images") or {}).items():
+                key = ros2.topic_key(rc["domain"], topic, ros2.IMAGE)
+                self._decls.append(self.session.declare_subscriber(key, _ros_image_cb(w, cam, key)))
+            for stream, msgtype in (("gps", ros2.NAVSATFIX), ("odom", ros2.ODOMETRY)):
+                if topics.get(stream):
+                    key = ros2.topic_key(rc["domain"], topics[stream], msgtype)
+                    self._decls.append(self.session.declare_subscriber(key, _ros_fifo_cb(w, "ros_" + stream, key)))
+            if topics.get("pose"):
+                self._ros_pubs[vehicle] = (ros2.topic_key(rc["domain"], topics["pose"], ros2.POSE_COV), 0)
+
+    def publish_ros_pose(self, vehicle: str, body: dict) -> None:
+        if vehicle not in self._ros_pubs:
+            return
+        key, seq = self._ros_pubs[vehicle]
+        self._ros_pubs[vehicle] = (key, seq + 1)
+        cdr = ros2.pose_to_cdr(body["stamp"], self.conf["ros2"]["frame_id"], body["x"], body["y"], body["yaw"],
+                               np.asarray(body["cov"]))
+        gid = bytes.fromhex(str(self.session.zid()).rjust(32, "0"))[-ros2.GID_SIZE:]
+        att = ros2.Attachment(seq + 1, time.time_ns(), gid).encode()
+        self.session.put(key, cdr, attachment=att)
+
+
+def _ros_image_cb(w: VehicleWorker, cam: str, key: str):
+    return lambda sample: w.put_image(cam, sample.payload.to_bytes(), key, ros=True)
+
+
+def _ros_fifo_cb(w: VehicleWorker, stream: str, key: str):
+    return lambda sample: w.put(_Item(stream, key, sample.payload.to_bytes(), None, time.monotonic()))
+
+
+def run_service(conf: dict, stop_event: threading.Event, ready_event: threading.Event | None = None,
+                localizer_factory: LocalizerFactory | None = None,
+                engine_factory: EngineFactory | None = None) -> dict:
+    """Serve until ``stop_event`` is set; returns the final status. Sets ``ready_event`` once declared."""
+    with Service(conf, localizer_factory, engine_factory) as svc:
+        if ready_event is not None:
+            ready_event.set()
+        while not stop_event.wait(0.2):
+            pass
+        return svc.status()
+
+
+def write_status(path: str | Path, status: dict) -> None:
+    Path(path).write_text(json.dumps(status, indent=1))
+
+
+__all__ = ["Service", "run_service", "VehicleWorker", "GeoOrigin"]

@@ -1,0 +1,42 @@
+# Default configuration of `pureacl serve` (every key: service/config.py, protocol: docs/PROTOCOL.md).
+zenoh:
+  mode: peer                 # peer | client | router
+  connect: []                # e.g. [tcp/zenoh-router:7447]
+  listen: []
+  config_file: null          # zenoh JSON5 file for TLS, authentication, access control; keys above win
+  multicast_scouting: true
+prefix: pureacl/v1
+instance: svc-0
+shard: ["*"]                 # vehicle key chunks served by this instance (e.g. ["fleet-a-$*"])
+vehicles:
+  car1:
+    calibration: data/logs/drive_000/meta.json   # cameras + ENU origin + tile folder of a drive
+tiles:
+  folder: null               # null: from each vehicle's calibration file
+  zoom: null
+localizer:
+  kind: model                # model | oracle (ground truth + noise from the calibration drive: tests only)
+  checkpoint: null           # null: the shipped weights (pureacl/weights)
+  device: cpu
+  threads: null
+  sat_size: 256              # satellite patch side (px) cut around the predicted pose
+  sat_mpp: 0.32              # its resolution (m/px)
+  oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
+fusion: {}
+sync:
+  camera_tolerance_s: 0.02   # images within this of each other form one camera set
+  odom_wait_s: 0.25          # wait this long for odometry to reach a frame's stamp
+  ring_size: 2               # newest frames kept per camera; older ones are dropped and counted
+limits:
+  max_payload_bytes: 8388608
+  max_image_side: 4096
+  max_future_s: 60.0         # reject stamps this far ahead of the vehicle's newest stamp
+journal:
+  path: service_journal.sqlite
+status:
+  latency_window: 1000
+ros2:
+  enabled: false
+  domain: 0
+  frame_id: map
+  topics: {}

@@ -1,0 +1,195 @@
+"""SAFCE, VOKD, fusion, gradients, batching, checkpoints and the ablation switches."""
+
+import math
+
+import pytest
+import torch
+
+from pureacl.geometry import Camera, Pose2, Pose3, camera_extrinsics, lift_to_ground
+from pureacl.model import PureACL, load_model, localize, save_checkpoint
+from pureacl.model.backbone import LevelOutput
+from pureacl.model.embedding import ground_embedding, satellite_embedding
+from pureacl.model.fusion import fuse_levels
+from pureacl.model.keypoints import Keypoints, candidate_mask, detect_keypoints, merged_confidence
+
+SMALL = {"backbone": {"encoder_channels": [8, 8, 16, 16]}, "keypoints": {"num_per_camera": 64}}
+
+
+def test_confidences_start_at_one_half(build):
+    model = PureACL(SMALL).eval()
+    b = build.make_batch()
+    pred = model(b)
+    for lv in pred["ground_levels"] + pred["sat_levels"]:
+        assert torch.allclose(lv.V, torch.full_like(lv.V, 0.5)) and torch.allclose(lv.O, torch.full_like(lv.O, 0.5))
+        assert torch.allclose(lv.feat.norm(dim=1), torch.ones(()), atol=1e-5)
+    assert [lv.feat.shape[-1] for lv in pred["sat_levels"]] == [32, 64, 128]
+    assert [lv.feat.shape[-2:] for lv in pred["ground_levels"]] == [(12, 40), (24, 80), (48, 160)]
+
+
+def test_ground_embedding_channels(build):
+    cams, Tc = build.rig(1, 4, 192, 128)
+    emb = ground_embedding(cams, Tc, 128, 192)  # [1, 4, 3, H, W]
+    centre_heading = emb[0, :, 0, 127, 96]  # a pixel below the centre: front, right, rear, left
+    assert torch.allclose(centre_heading, torch.tensor([1.0, 0.0, -1.0, 0.0]), atol=0.02)
+    assert (emb[0, :, 1, :63] == 0).all()  # above the horizon: no ground
+    p, ok = lift_to_ground(cams[0, 0], Pose3(Tc.R[0, 0], Tc.t[0, 0]), torch.tensor([[96.0, 127.0]]))
+    assert ok.all() and torch.isclose(emb[0, 0, 1, 127, 96], p[0, :2].norm() / 200, atol=1e-5)
+    assert (emb[0, :, 2, 100:] > 0).all() and (emb[0, :, 2, :20] < 0).all()
+
+
+def test_satellite_embedding_is_relative_to_the_initial_pose(build):
+    b = build.make_batch()
+    T_init = Pose2(torch.tensor([[3.2, -1.6, math.pi / 2]]))  # facing north
+    emb = satellite_embedding(b["sat_camera"], T_init, (256, 256))
+    u0, v0 = 127.5 + 10, 127.5 + 5  # pixel of (3.2, -1.6)
+    assert emb[0, 1, int(v0), int(u0)] < 0.01
+    assert torch.isclose(emb[0, 0, 100, int(u0)], torch.tensor(1.0), atol=1e-3)  # north of it: ahead
+    assert torch.isclose(emb[0, 0, 200, int(u0)], torch.tensor(-1.0), atol=1e-3)
+    assert (emb[0, 2] == -1).all()
+
+
+def test_keypoints_below_horizon_one_per_patch(build):
+    cams, Tc = build.rig(2, 1)
+    cams, Tc = Camera(cams.data[:, 0]), Pose3(Tc.R[:, 0], Tc.t[:, 0])
+    C = torch.rand(2, 48, 160, generator=torch.Generator().manual_seed(0))
+    mask = candidate_mask(cams, Tc, (96, 320), (48, 160), 100.0)
+    for mode in ("vokd", "uniform", "random"):
+        kp = detect_keypoints(C, mask, cams, Tc, (96, 320), 100, 8, mode)
+        assert kp.valid.sum(1).min() == 100
+        uv = kp.p2D[kp.valid]
+        assert (uv[:, 1] > cams.c[0, 1]).all()
+        patches = (uv // 8).long()
+        ids = patches[:, 0] * 1000 + patches[:, 1]
+        for i in range(2):
+            ids_i = (kp.p2D[i][kp.valid[i]] // 8).long()
+            ids_i = ids_i[:, 0] * 1000 + ids_i[:, 1]
+            assert ids_i.unique().numel() == ids_i.numel()
+        assert torch.allclose(kp.p3D_body[kp.valid][:, 2], torch.zeros(()))
+        assert ids.numel() == 200
+    kp = detect_keypoints(C, mask, cams, Tc, (96, 320), 1000, 8)  # more than the patches below the horizon
+    assert kp.valid.sum(1).max() == 40 * 6  # 40 x 12 patches, half below the horizon
+    top = detect_keypoints(C, mask, cams, Tc, (96, 320), 10, 8)
+    for i in range(2):  # the top 10 are the 10 best patches
+        assert top.score[i, -1] >= kp.score[i, 10:][kp.valid[i, 10:]].max()
+
+
+def test_merged_confidence_min_max_per_level():
+    V = [torch.rand(1, 6, 20), torch.rand(1, 24, 80)]
+    O = [torch.ones(1, 6, 20), torch.ones(1, 24, 80)]
+    C = merged_confidence(V, O)
+    assert C.shape == (1, 24, 80) and C.min() >= 0 and C.max() <= 2 + 1e-5 and C.max() > 1.0
+
+
+def test_max_fusion_picks_the_camera_with_higher_weight(build):
+    """Two forward cameras 0.5 m apart see the same ground; camera 1 is more confident."""
+    B, H, W = 1, 96, 320
+    cams, _ = build.rig(B, 2, W, H)
+    Ts = [camera_extrinsics(0.0, 1.65, y=-0.25), camera_extrinsics(0.0, 1.65, y=0.25)]
+    Tc = Pose3(torch.stack([t.R for t in Ts])[None], torch.stack([t.t for t in Ts])[None])
+    feats = torch.nn.functional.normalize(torch.randn(2, 8, 48, 160), dim=1)
+    V = torch.stack([torch.full((48, 160), 0.2), torch.full((48, 160), 0.9)])
+    O = torch.full((2, 48, 160), 0.5)
+    levels = [LevelOutput(feats, V, O)]
+    p2D = torch.tensor([[[150.0, 70.0], [200.0, 80.0]], [[160.0, 75.0], [100.0, 90.0]]])
+    p3D, ok = lift_to_ground(Camera(cams.data[0]), Pose3(Tc.R[0], Tc.t[0]), p2D)
+    kp = Keypoints(p2D, p3D, ok, torch.ones(2, 2))
+    pts, valid, fused = fuse_levels(levels, kp, cams, Tc, (H, W), "max")
+    assert torch.equal(fused[0].camera, torch.ones(1, 4, dtype=torch.long))
+    assert torch.allclose(fused[0].V, torch.full((1, 4), 0.9))
+    _, _, mean = fuse_levels(levels, kp, cams, Tc, (H, W), "mean")
+    assert torch.allclose(mean[0].V, torch.full((1, 4), 0.55))
+    # a point outside camera 1's view keeps camera 0's values
+    V2 = torch.stack([torch.full((48, 160), 0.2), torch.full((48, 160), 0.9)])
+    p_far = torch.tensor([[[2.0, 60.0]], [[160.0, 75.0]]])  # left edge of camera 0
+    p3D, ok = lift_to_ground(Camera(cams.data[0]), Pose3(Tc.R[0], Tc.t[0]), p_far)
+    _, _, fused = fuse_levels([LevelOutput(feats, V2, O)], Keypoints(p_far, p3D, ok, torch.ones(2, 1)),
+                              cams, Tc, (H, W), "max")
+    assert fused[0].camera[0, 0] == 0
+
+
+def test_gradients_reach_V_and_ground_O_not_satellite_O(build):
+    model = PureACL(SMALL).train()
+    b = build.make_batch(seed=2)
+    pred = model(b)
+    tensors = [lv.V for lv in pred["ground_levels"] + pred["sat_levels"]] + \
+              [lv.O for lv in pred["ground_levels"] + pred["sat_levels"]]
+    for t in tensors:
+        t.retain_grad()
+    model.loss(pred, b)["total"].sum().backward()
+    L = len(pred["sat_levels"])
+    grd_V, sat_V = pred["ground_levels"], pred["sat_levels"]
+    for i in range(L):
+        assert grd_V[i].V.grad is not None and grd_V[i].V.grad.abs().sum() > 0
+        assert grd_V[i].O.grad is not None and grd_V[i].O.grad.abs().sum() > 0
+        assert sat_V[i].V.grad is not None and sat_V[i].V.grad.abs().sum() > 0
+        assert sat_V[i].O.grad is None or sat_V[i].O.grad.abs().sum() == 0
+    assert model.backbone.conf_heads[0].weight.grad.abs().sum() > 0
+    assert model.log_damping.grad is not None
+
+
+def test_loss_and_metrics_are_per_sample(build):
+    model = PureACL(SMALL).train()
+    b = build.make_batch(B=2, seed=4)
+    pred = model(b)
+    losses = model.loss(pred, b)
+    assert {"total", "reproj", "pab", "reproj/0", "pab/2"} <= set(losses)
+    assert all(v.shape == (2,) and torch.isfinite(v).all() for v in losses.values())
+    m = model.metrics(pred, b)
+    assert torch.allclose(m["init_t_m"], b["T_gt"].t.norm(dim=-1))
+    # at the truth, the re-projection loss vanishes
+    pred["T_levels"] = [b["T_gt"]] * 3
+    assert torch.allclose(model.loss(pred, b)["reproj"], torch.zeros(2), atol=1e-6)
+
+
+def test_batch_equals_single_calls(build):
+    model = PureACL({**SMALL, "fusion": {"mode": "max"}}).double().eval()
+    b = build.make_batch(B=3, N=2, W=192, H=128, seed=5, dtype=torch.float64)
+    res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
+    for i in range(3):
+        one = localize(model, b["images"][i], b["cameras"][i], Pose3(b["T_cam2body"].R[i], b["T_cam2body"].t[i]),
+                       b["sat_image"][i], b["sat_camera"][i], b["T_init"][i])
+        assert torch.allclose(one.pose.data[0], res.pose.data[i], atol=1e-6)
+        assert torch.allclose(one.cov_map[0], res.cov_map[i], rtol=1e-5, atol=1e-10)
+        assert one.quality["iterations"][0] == res.quality["iterations"][i]
+
+
+@pytest.mark.parametrize("override", [
+    {"confidence": {"mode": "single"}}, {"fusion": {"mode": "mean"}}, {"keypoints": {"mode": "uniform"}},
+    {"keypoints": {"mode": "random"}}, {"embedding": {"enabled": False}},
+    {"optimizer": {"grad_mode": "bilinear", "robust": "huber", "learn_damping": False}},
+])
+def test_ablation_switches_run(build, override):
+    conf = {**SMALL, **override} if "keypoints" not in override else \
+        {**SMALL, "keypoints": {**SMALL["keypoints"], **override["keypoints"]}}
+    model = PureACL(conf).train()
+    b = build.make_batch(N=2, W=192, H=128, seed=6)
+    pred = model(b)
+    loss = model.loss(pred, b)["total"]
+    assert torch.isfinite(loss).all()
+    loss.sum().backward()
+
+
+def test_strict_config_rejects_typos():
+    with pytest.raises(ValueError):
+        PureACL({"optimiser": {}})
+    with pytest.raises(ValueError):
+        PureACL({"confidence": {"mode": "triple"}})
+
+
+def test_checkpoint_roundtrip_and_missing_weights(build, tmp_path, monkeypatch):
+    model = PureACL(SMALL).eval()
+    model.cov_scale.fill_(2.5)
+    path = save_checkpoint(tmp_path / "m.pt", model, extra={"step": 7})
+    loaded = load_model(path)
+    assert loaded.conf == model.conf and float(loaded.cov_scale) == 2.5
+    b = build.make_batch(seed=8)
+    args = (b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
+    r1, r2 = localize(model, *args, diagnostics=True), localize(loaded, *args)
+    assert torch.allclose(r1.pose.data, r2.pose.data) and torch.allclose(r1.cov_map, r2.cov_map)
+    assert r1.diagnostics["C"].shape == (1, 1, 48, 160) and r1.diagnostics["keypoints_px"].shape[:2] == (1, 1)
+    monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path / "none"))
+    with pytest.raises(FileNotFoundError, match="pureacl_surround.pt"):
+        load_model(rig="surround")
+    monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path))
+    (tmp_path / "pureacl_front.pt").write_bytes(path.read_bytes())
+    assert load_model().conf == model.conf

@@ -1,0 +1,155 @@
+"""The service on real zenoh sessions (loopback router, multicast off, fresh port per test)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from service import protocol as P
+from service.echo import PoseCollector, query_json
+from service.replay import replay_drive
+from service.synthetic import OracleLocalizer
+
+KEYS = P.Keys("pureacl/v1", "car1")
+
+
+def _status(client, key=KEYS.status) -> dict:
+    st = query_json(client, key, "status", timeout=5.0)
+    assert st is not None, "status queryable did not answer"
+    return st
+
+
+def test_replay_produces_fused_poses_and_queryables(endpoint, client, drive1, make_conf, running):
+    svc = running(make_conf(endpoint, drive1))
+    with PoseCollector(client, vehicle="car1") as fused, PoseCollector(client, vehicle="car1",
+                                                                       stream="pose/visual") as visual:
+        stats = replay_drive(drive1, rate=0, session=client, lockstep=True, lockstep_timeout=30)
+        assert stats.frames == 60
+        assert fused.wait(30, timeout=20), f"only {len(fused.poses)} fused poses"
+    st = _status(client)
+    v = st["vehicles"]["car1"]
+    assert st["health"] == "ok" and v["counters"]["frames"] == 60 and v["dropped_frames"] == 0
+    assert v["counters"]["odom"] > 0 and v["counters"]["gps"] > 0
+    assert v["latency_ms"]["n"] == len(fused.poses) and v["latency_ms"]["p95"] is not None
+    stamps = [p["stamp"] for p in fused.poses]
+    assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
+    p = fused.poses[-1]
+    assert p["v"] == P.SCHEMA_VERSION and np.asarray(p["cov"]).shape == (3, 3) and p["cov_frame"] == "map"
+    assert abs(p["lat"] - svc.workers["car1"].proc.origin.lat) < 0.1
+    assert visual.poses and all("accepted" in q and "quality" in q for q in visual.poses)
+    traj = query_json(client, KEYS.trajectory, "trajectory")
+    assert traj is not None and len(traj["poses"]) >= len(fused.poses)
+    alive = [str(r.ok.key_expr) for r in client.liveliness().get("pureacl/v1/**", timeout=2.0) if r.ok]
+    assert KEYS.alive in alive and "pureacl/v1/_service/svc-0/alive" in alive
+    inst = _status(client, "pureacl/v1/_service/svc-0/status")
+    assert "car1" in inst["vehicles"]
+
+
+def _good_image(stamp: float, size=(64, 48), camera="front", encoding="png") -> bytes:
+    rng = np.random.default_rng(0)
+    return P.encode_image(stamp, camera, (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8), encoding)
+
+
+BAD_INPUTS = [
+    ("corrupt_png", "camera/front/image", lambda: _good_image(1.0)[:60] + b"\x00" * 200, "image_decode"),
+    ("truncated_jpeg", "camera/front/image", lambda: _good_image(1.0, encoding="jpeg")[:-400], "image_decode"),
+    ("wrong_size", "camera/front/image", lambda: _good_image(1.0, size=(32, 24)), "image_size"),
+    ("raw_short", "camera/front/image", lambda: P.pack({"type": "image", "stamp": 1.0, "camera": "front",
+                                                        "encoding": "rgb8", "width": 64, "height": 48}, b"\x01" * 99),
+     "image_size"),
+    ("encoding", "camera/front/image", lambda: P.pack({"type": "image", "stamp": 1.0, "camera": "front",
+                                                       "encoding": "yuv422", "width": 64, "height": 48}, b"\x01"),
+     "image_encoding"),
+    ("gps_nan", "gps", lambda: b'{"v":1,"type":"gps","stamp":1.0,"lat":NaN,"lon":11.0,"alt":0,"cov":[[1,0],[0,1]]}',
+     "nonfinite"),
+    ("gps_inf_cov", "gps", lambda: b'{"v":1,"type":"gps","stamp":1.0,"lat":48.0,"lon":11.0,"alt":0,'
+                                   b'"cov":[[Infinity,0],[0,1]]}', "nonfinite"),
+    ("gps_range", "gps", lambda: P.encode_gps(1.0, 95.0, 11.0, 0.0, np.eye(2)), "gps_range"),
+    ("wrong_schema", "odom", lambda: json.dumps({"v": 99, "type": "odom", "stamp": 1.0}).encode(), "schema_version"),
+    ("oversized", "odom", lambda: P.encode_odom(1.0, 1.0, 0.0, 0.1, 0.1) + b" " * 5000, "oversized"),
+    ("unknown_camera", "camera/rear/image", lambda: _good_image(1.0, camera="rear"), "unknown_camera"),
+    ("not_json", "gps", lambda: b"\xff\xfe garbage", "malformed"),
+]
+
+
+@pytest.mark.parametrize("name,tail,make,code", BAD_INPUTS, ids=[b[0] for b in BAD_INPUTS])
+def test_bad_input_is_reported_and_service_keeps_running(name, tail, make, code, endpoint, client, drive1,
+                                                         make_conf, running, errors):
+    running(make_conf(endpoint, drive1, limits={"max_payload_bytes": 4096 if name == "oversized" else 1 << 20}))
+    client.put(f"{KEYS.base}/{tail}", make())
+    err = errors.wait_code(code)
+    assert err is not None, f"no {code} error; got {[e['code'] for e in errors.errors]}"
+    assert err["vehicle"] == "car1" and err["message"] and err["key"].endswith(tail)
+    # still serving: a good odometry reading is accepted afterwards and counted
+    client.put(KEYS.odom, P.encode_odom(50.0, 1.0, 0.0, 0.1, 0.1))
+    st = _status(client)
+    assert st["vehicles"]["car1"]["errors"].get(code, 0) >= 1 or st["errors"].get(code, 0) >= 1
+    assert st["health"] == "ok"
+
+
+def test_stamps_backwards_future_and_unknown_vehicle(endpoint, client, drive1, make_conf, running, errors,
+                                                     wait_until):
+    running(make_conf(endpoint, drive1))
+    client.put(KEYS.odom, P.encode_odom(100.0, 1.0, 0.0, 0.1, 0.1))
+    assert wait_until(lambda: _status(client)["vehicles"]["car1"]["counters"].get("odom") == 1)
+    client.put(KEYS.odom, P.encode_odom(99.0, 1.0, 0.0, 0.1, 0.1))
+    assert errors.wait_code("stamp_backwards") is not None
+    client.put(KEYS.gps, P.encode_gps(100.0 + 1e6, 48.1, 11.5, 0.0, np.eye(2)))
+    assert errors.wait_code("stamp_future") is not None
+    client.put("pureacl/v1/truck9/odom", P.encode_odom(1.0, 1.0, 0.0, 0.1, 0.1))
+    err = errors.wait_code("unknown_vehicle")
+    assert err is not None and err["vehicle"] == "truck9"
+    st = _status(client)
+    assert st["errors"]["unknown_vehicle"] == 1 and st["vehicles"]["car1"]["counters"]["odom"] == 1
+
+
+def test_map_coverage_error_is_clear(endpoint, client, drive1, make_conf, running, errors):
+    class OffMap(OracleLocalizer):
+        def localize(self, images, T_init, stamp):
+            raise P.BadInput("map_coverage", f"satellite map does not cover ENU ({T_init[0]:.1f}, {T_init[1]:.1f})")
+
+    running(make_conf(endpoint, drive1), localizer_factory=lambda n, s, c: OffMap(s.drive_dir))
+    with PoseCollector(client, vehicle="car1"):
+        replay_drive(drive1, rate=0, session=client, max_frames=40, lockstep=True, lockstep_timeout=20)
+    err = errors.wait_code("map_coverage")
+    assert err is not None and "does not cover" in err["message"]
+    assert _status(client)["health"] == "ok"
+
+
+def test_overload_drops_frames_and_stays_current(endpoint, client, drive1, make_conf, running):
+    """Frames at ~2x the processing rate: drops are counted, latency stays bounded, output stays current."""
+    delay = 0.05
+    running(make_conf(endpoint, drive1), localizer_factory=lambda n, s, c: OracleLocalizer(s.drive_dir,
+                                                                                           delay_s=delay))
+    with PoseCollector(client, vehicle="car1") as fused:
+        stats = replay_drive(drive1, rate=4.0, session=client)  # 40 Hz frames vs ~20 Hz processing
+        last = max(stats.publish_times)
+        assert fused.wait_for(lambda ps: ps and ps[-1]["stamp"] >= last - 0.25, timeout=10)
+    v = _status(client)["vehicles"]["car1"]
+    assert v["dropped_frames"] > 0
+    assert v["counters"]["frames"] + v["dropped_frames"] == stats.frames
+    assert v["latency_ms"]["p95"] < 1e3 * (3 * delay + 0.1)
+
+
+def test_two_cameras_sets_grouped_within_tolerance(endpoint, client, drive4, make_conf, running):
+    running(make_conf(endpoint, drive4, sync={"camera_tolerance_s": 0.01}))
+    with PoseCollector(client, vehicle="car1") as fused:
+        replay_drive(drive4, rate=0, session=client, lockstep=True, lockstep_timeout=20)
+    v = _status(client)["vehicles"]["car1"]
+    assert v["counters"]["frames"] == 30 and v["dropped_frames"] == 0 and fused.poses
+
+
+def test_vehicles_shard_across_instances(endpoint, client, drive1, make_conf, running, errors):
+    a = running(make_conf(endpoint, drive1, vehicles=("car1",), shard=["car1"], instance="a"))
+    b = running(make_conf(endpoint, drive1, vehicles=("car2",), shard=["car2"], instance="b"))
+    with PoseCollector(client, vehicle="*") as fused:
+        for v in ("car1", "car2"):
+            replay_drive(drive1, rate=0, session=client, vehicle=v, max_frames=40, lockstep=True, lockstep_timeout=20)
+        assert fused.wait_for(lambda ps: {p["vehicle"] for p in ps} == {"car1", "car2"}, timeout=10)
+    assert a.workers.keys() == {"car1"} and b.workers.keys() == {"car2"}
+    assert not any(e["code"] == "unknown_vehicle" for e in errors.errors)
+    for inst, v in (("a", "car1"), ("b", "car2")):
+        st = _status(client, f"pureacl/v1/_service/{inst}/status")
+        assert st["vehicles"][v]["counters"]["frames"] == 40
