@@ -7,6 +7,7 @@ Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import resource
 import statistics
@@ -23,6 +24,22 @@ from pureacl.model.fusion import fuse_levels
 from pureacl.model.optimizer import LevelProblem, make_sat_level, optimize_level
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
+NOTES = """\
+Where the time goes
+- Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
+  patch); the satellite pass is the larger part for one camera. Its cost scales with
+  `backbone.encoder_channels` and the input sizes.
+- LM: each iteration is one `grid_sample` of the stacked satellite maps (features, their central
+  differences and the weight V*O, 3D+1 channels) at the P projected points, a per-point Gram
+  matrix of (r, dF/du, dF/dv) and one batched matmul that yields the reduced 3x3 H and g
+  (`ReducedSystem`), then `cholesky_ex` + `cholesky_solve`. About 40 small tensor operations, so
+  at these sizes an iteration is bound by PyTorch's per-operation overhead (a few microseconds
+  each) rather than by arithmetic, and it barely grows from 256 to 1024 points.
+- The LM rows run without early stopping (all 3 x 20 iterations); `localize` stops early.
+- Contention: the 2 cores were shared with the other engineers' simulators and tests while this
+  ran (load average above). CPU time also inflates under contention (shared cores and caches);
+  an earlier, quieter run (load 0.6) of the whole 1-camera frame took 85-90 ms wall.
+"""
 RIGS = {"front (1 x 320x96)": (1, 320, 96), "surround (4 x 192x128)": (4, 192, 128)}
 
 
@@ -37,17 +54,26 @@ def make_inputs(N: int, W: int, H: int, S: int = 256) -> dict:
             "T_init": Pose2(torch.zeros(1, 3))}
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+def best_of(fn: Callable[[], object], repeats: int) -> tuple[float, float, float]:
+    """Best and median wall time and best process CPU time (ms) over ``repeats`` runs."""
     fn()  # warm-up
-    times = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        times.append((time.perf_counter() - t) * 1e3)
-    return min(times), statistics.median(times)
+        wall.append((time.perf_counter() - t) * 1e3)
+        cpu.append((time.process_time() - c) * 1e3)
+    return min(wall), statistics.median(wall), min(cpu)
 
 
-def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, float]]:
+def pad_points(prob: LevelProblem, P: int) -> LevelProblem:
+    """The same problem with exactly P points (keypoints repeated cyclically)."""
+    idx = torch.arange(P) % prob.valid.shape[1]
+    return LevelProblem(prob.p3D_body[:, idx], prob.valid[:, idx] | True, prob.f_grd[:, idx], prob.w_grd[:, idx],
+                        prob.sat)
+
+
+def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, float, float]]:
     images, cams, Tc, sat_image, sat_cam, T_init = model._inputs(b)
     _, N, _, H, W = images.shape
     o = model.conf["optimizer"]
@@ -71,13 +97,17 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
         st = model.lm_settings()
         st.early_stop = False
 
-        def lm():
+        def lm(probs):
             T = T_init.data
-            for i, prob in enumerate(problems):
+            for i, prob in enumerate(probs):
                 T, _, _ = optimize_level(prob, T, o["iterations"], model.log_damping[i].exp(), st)
             return T
 
-        out[f"LM 3 x {o['iterations']} iterations, {int(valid.sum())} points"] = best_of(lm, repeats)
+        out[f"LM 3 x {o['iterations']} iterations, {int(valid.sum())} keypoints found"] = best_of(
+            lambda: lm(problems), repeats)
+        P = model.conf["keypoints"]["num_per_camera"] * N
+        padded = [pad_points(p, P) for p in problems]
+        out[f"LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(lambda: lm(padded), repeats)
         out["whole frame (localize, early stop)"] = best_of(
             lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
                              b["T_init"]), repeats)
@@ -104,18 +134,20 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     model = PureACL().eval()
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    lines = [f"- CPU: {platform.processor() or platform.machine()}, torch {torch.__version__}, "
-             f"{args.threads} thread(s), best (median) of {args.repeats} runs, milliseconds",
+    load = os.getloadavg()[0]
+    lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+             f"{args.threads} thread(s), best / median of {args.repeats} runs, milliseconds; "
+             f"load average {load:.1f} at the start (other engineers' jobs share the 2 cores)",
              f"- parameters: {num_parameters(model):,} (default config, `pureacl/configs/model_cpu.yaml`)", ""]
     for name, (N, W, H) in RIGS.items():
         res = bench_rig(model, make_inputs(N, W, H), args.repeats)
-        lines += [f"| {name} | best ms | median ms |", "| --- | --- | --- |"]
-        lines += [f"| {k} | {a:.1f} | {m:.1f} |" for k, (a, m) in res.items()]
+        lines += [f"| {name} | best wall ms | median wall ms | best CPU ms |", "| --- | --- | --- | --- |"]
+        lines += [f"| {k} | {a:.1f} | {m:.1f} | {c:.1f} |" for k, (a, m, c) in res.items()]
         lines.append("")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     lines.append(f"- peak RSS {rss / 1024:.0f} MiB (model + both rigs; {(rss - rss0) / 1024:.0f} MiB above "
                  "the process after import and model build)")
-    text = "\n".join(lines)
+    text = "\n".join(lines + ["", NOTES])
     print(text)
     if args.write:
         write_section("## Model\n\n" + text + "\n")

@@ -6,11 +6,14 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
+
 from pureacl.config import load_config
 
 from .drift import drift_conf, run_drift
 from .drive import find_drive, read_drive
 from .plots import plot_errors, plot_trajectories
+from .smoother import write_tum
 
 METHODS = ["odometry", "gps_odometry", "visual", "fused_online", "fused_offline"]
 
@@ -61,9 +64,13 @@ def run(args: argparse.Namespace) -> int:
     text = _format_table(res.table, res.nees, res.stats)
     print(text)
     (out / f"{drive.name}_table.md").write_text(text + "\n")
+    write_tum(out / f"{drive.name}_gt.tum", res.stamps, res.gt)
+    for m in METHODS:
+        ok = ~np.isnan(res.traj[m][:, 0])
+        write_tum(out / f"{drive.name}_{m}.tum", res.stamps[ok], res.traj[m][ok])
     sat = plot_trajectories(out / f"{drive.name}_trajectories.png", drive, res.gt, res.traj)
     plot_errors(out / f"{drive.name}_errors.png", res.stamps, res.gt, res.traj)
-    print(f"wrote {out}/{drive.name}_{{table.md,trajectories.png,errors.png}} (satellite map: {sat})")
+    print(f"wrote {out}/{drive.name}_{{table.md,trajectories.png,errors.png,<method>.tum}} (satellite map: {sat})")
     if args.json:
         payload = {m: {k: res.table[m][k] for k in ("ate_rmse", "rpe_100m", "max")} for m in METHODS}
         Path(args.json).write_text(json.dumps(payload, indent=1))

@@ -50,17 +50,19 @@ class DriftResult:
 
 def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
     """PureACL-like results: [{key, pose [3], cov_map [3,3], converged, outlier}] for every ``every``-th frame."""
-    rng = np.random.default_rng(conf["seed"])
+    rng = np.random.default_rng(conf["seed"])              # inlier noise: identical whatever the outlier share
+    rng_out = np.random.default_rng(conf["seed"] + 1000)   # outliers drawn from their own stream
     sig = np.array([conf["sigma_long"], conf["sigma_lat"], np.radians(conf["sigma_yaw_deg"])])
     cov_body = np.diag(sig**2)
     out = []
     for k in range(0, len(drive.gt_pose), conf["every"]):
         gt = drive.gt_pose[k]
         n = rng.normal(0.0, sig)
-        outlier = rng.random() < conf["outlier_share"]
+        u, r, a, y = rng_out.random(), rng_out.uniform(conf["outlier_min_m"], conf["outlier_max_m"]), \
+            rng_out.uniform(-np.pi, np.pi), rng_out.uniform(-1, 1)
+        outlier = u < conf["outlier_share"]
         if outlier:
-            r, a = rng.uniform(conf["outlier_min_m"], conf["outlier_max_m"]), rng.uniform(-np.pi, np.pi)
-            n = n + np.array([r * np.cos(a), r * np.sin(a), np.radians(rng.uniform(-1, 1) * conf["outlier_yaw_deg"])])
+            n = n + np.array([r * np.cos(a), r * np.sin(a), np.radians(y * conf["outlier_yaw_deg"])])
         G = G_body2map(gt[2])
         z = gt + G @ n
         out.append({"key": k, "pose": z, "cov_map": G_body2map(z[2]) @ cov_body @ G_body2map(z[2]).T,

@@ -23,7 +23,7 @@ from __future__ import annotations
 import bisect
 import copy
 import json
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -46,10 +46,13 @@ default_conf: dict = {
     "record": True,                     # keep the measurement log in memory (to_log / write_log)
     "store_graph": True,                # keep every factor for smooth() (full mode)
     "odom_keep_s": 2.0,                 # odometry history kept behind the newest frame (predict)
+    "keep_trajectory": True,            # fixed lag: keep final estimates of marginalised frames (24 B/frame)
+    "max_pending_decisions": 10000,     # decisions() buffer (oldest dropped, counted, if never drained)
+    "max_rejected": 100000,             # rejected measurements kept for rejected() / offline re-gating
     "isam2": {"relinearize_threshold": 0.01, "relinearize_skip": 1, "factorization": "CHOLESKY"},
     "odometry": {
         "var_scale": 1.0,               # multiplies the readings' own variances
-        "rel_sigma_v": 0.02,            # slowly varying speed-scale error (fraction)
+        "rel_sigma_v": 0.015,           # slowly varying speed-scale error (fraction; set to the odometry's)
         "sigma_w_bias": 0.002,          # slowly varying gyro bias, rad/s
         "corr_time": 1.0,               # seconds: how long those errors stay correlated
         "lateral_sigma": 0.02,          # slip, m per sqrt(m)
@@ -104,11 +107,13 @@ class FusionEngine:
         self._odom: list[F.OdomSample] = []
         self._between: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
-        self._decisions: list[GateResult] = []
+        self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
         self._counts: Counter = Counter()
         self._log: list[dict] = [] if self.conf["record"] else None
         self._frozen: dict[int, np.ndarray] = {}   # final estimates of frames that left the solver
-        self._rejected: list[_Meas] = []           # gate rejections (offline re-gating)
+        self._rejected: deque[_Meas] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
+        self._thr = {"visual": float(chi2.ppf(self.conf["visual"]["gate_prob"], 3)),
+                     "gps": float(chi2.ppf(self.conf["gps"]["gate_prob"], 2))}
         self._reset_segment(0)
         self._header()
 
@@ -141,8 +146,8 @@ class FusionEngine:
             raise ValueError(f"frame stamp {stamp} does not increase (last {self.stamps[-1]})")
         key = len(self.stamps)
         self.stamps.append(stamp)
-        held = [o for o in self._odom if o.stamp <= stamp]
-        self._speed.append(abs(held[-1].v) if held else 0.0)
+        held = next((o for o in reversed(self._odom) if o.stamp <= stamp), None)
+        self._speed.append(abs(held.v) if held else 0.0)
         self._counts["frames"] += 1
         self._record({"type": "frame", "stamp": stamp, "key": key})
         if key > self.seg_start:
@@ -209,6 +214,8 @@ class FusionEngine:
     def _decide(self, accepted: bool, d2: float, thr: float, reason: str, kind: str, key, stamp) -> GateResult:
         r = GateResult(bool(accepted), float(d2), float(thr), reason, kind, key, float(stamp))
         self._counts[f"{kind}_{'accepted' if accepted else 'rejected'}"] += 1
+        if len(self._decisions) == self._decisions.maxlen:
+            self._counts["decisions_overflow"] += 1     # the caller did not drain decisions(); still counted
         self._counts[f"{kind}_{reason}"] += 1
         self._decisions.append(r)
         return r
@@ -247,7 +254,7 @@ class FusionEngine:
             e, S = F.visual_innovation(x_hat, P, m.z, m.cov)
         else:
             e, S = F.gps_innovation(x_hat, P, m.z, m.cov)
-        return F.mahalanobis2(e, S), float(chi2.ppf(self.conf[m.kind]["gate_prob"], len(e)))
+        return F.mahalanobis2(e, S), self._thr[m.kind]
 
     def _factor(self, m: _Meas):
         sub = self.conf[m.kind]
@@ -280,12 +287,16 @@ class FusionEngine:
             return
         cutoff = new_stamp - self.conf["lag_s"] + 1e-6
         while self._freeze_next <= self._last_key and self.stamps[self._freeze_next] <= cutoff:
-            self._frozen[self._freeze_next] = _vec(self.backend.estimate(self._freeze_next))
+            if self.conf["keep_trajectory"]:
+                self._frozen[self._freeze_next] = _vec(self.backend.estimate(self._freeze_next))
             self._freeze_next += 1
 
     def _prune_between(self) -> None:
         if self.backend.fixed_lag:
-            for k in [k for k in self._between if k < self._last_key - 2 and not self.backend.alive(self.stamps[k])]:
+            while self._between:      # keys were inserted in increasing order
+                k = next(iter(self._between))
+                if k >= self._last_key - 2 or self.backend.alive(self.stamps[k]):
+                    break
                 del self._between[k]
 
     def _prune_odometry(self) -> None:
@@ -348,8 +359,10 @@ class FusionEngine:
         best = None
         for c in vis:
             T = c.z.compose(dr[c.key - self.seg_start].inverse())
-            support = sum(self._agrees(T, o, dr) for o in self._buffer)
-            if support >= sc["min_visual_support"] and (best is None or support > best[0]):
+            support = sum(self._agrees(T, o, dr) for o in vis)       # GPS is too coarse to vouch ...
+            gps = [self._agrees(T, o, dr) for o in self._buffer if o.kind == "gps"]
+            vetoed = len(gps) > 0 and sum(gps) < 0.5 * len(gps)     # ... but a majority of fixes can veto
+            if support >= sc["min_visual_support"] and not vetoed and (best is None or support > best[0]):
                 best = (support, T, c)
         if best is None:
             return None
@@ -363,7 +376,7 @@ class FusionEngine:
             e, S = F.visual_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
         else:
             e, S = F.gps_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
-        return F.mahalanobis2(e, S) < chi2.ppf(self.conf["visual"]["gate_prob"], len(e))
+        return F.mahalanobis2(e, S) < self._thr[o.kind]
 
     def _init_from_gps(self, dr) -> tuple[gtsam.Pose2, np.ndarray] | None:
         gps = [m for m in self._buffer if m.kind == "gps"]
@@ -470,7 +483,8 @@ class FusionEngine:
 
     def decisions(self) -> list[GateResult]:
         """Decisions made since the last call (including those on earlier "pending" results)."""
-        out, self._decisions = self._decisions, []
+        out = list(self._decisions)
+        self._decisions.clear()
         return out
 
     def stats(self) -> dict:

@@ -8,6 +8,7 @@ measured about 5x slower per update, so the built-in is used.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import gtsam
@@ -114,7 +115,11 @@ def integrate_odometry(samples: list[OdomSample], t0: float, t1: float, conf: di
 def _pieces(samples: list[OdomSample], t0: float, t1: float) -> list[tuple[OdomSample, float]]:
     """Constant pieces (sample, dt) covering [t0, t1]; before the first sample nothing is known."""
     out = []
-    for i, s in enumerate(samples):
+    first = max(0, bisect.bisect_right([s.stamp for s in samples], t0) - 1)
+    for i in range(first, len(samples)):
+        s = samples[i]
+        if s.stamp >= t1:
+            break
         start = max(s.stamp, t0)
         end = min(samples[i + 1].stamp if i + 1 < len(samples) else np.inf, t1)
         if end > start:

@@ -102,3 +102,21 @@ def _write(path: Path, header: list[str], rows) -> None:
         wr.writerow(header)
         for r in rows:
             wr.writerow([f"{x:.10f}" if isinstance(x, float) else x for x in r])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m fusion.synthetic ROOT [--name N] [--duration S] [--seed K]``: write one drive."""
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m fusion.synthetic", description=main.__doc__)
+    ap.add_argument("root")
+    ap.add_argument("--name", default="synth_0000")
+    ap.add_argument("--duration", type=float, default=synth_conf["duration_s"])
+    ap.add_argument("--seed", type=int, default=synth_conf["seed"])
+    a = ap.parse_args(argv)
+    print(write_synthetic_drive(a.root, a.name, {"duration_s": a.duration, "seed": a.seed}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

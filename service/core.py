@@ -66,11 +66,14 @@ class VehicleProcessor:
         origin: the ENU origin of ``engine`` and ``localizer``.
         journal: measurement/pose journal (replayed by :meth:`restore`).
         max_future_s: stamps further ahead of the newest stamp are rejected.
+        visual_every: localize every n-th camera set (the others are fused from odometry and GPS).
     """
 
     def __init__(self, name: str, engine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
-                 max_future_s: float = 60.0):
+                 max_future_s: float = 60.0, visual_every: int = 1):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
+        self.visual_every = max(1, int(visual_every))
+        self.n_frames = 0  # frames added to the engine (journaled ones included)
         self.clock = StreamClock(max_future_s)
         self.counters: Counter = Counter()
         self.rejected: Counter = Counter()  # fusion gate decisions by reason
@@ -113,6 +116,7 @@ class VehicleProcessor:
             if key != rec["key"]:
                 raise RuntimeError(f"journal replay of {self.name}: frame key {key} != journaled {rec['key']}")
             self.clock.accept("frame", stamp)
+            self.n_frames += 1
         elif t == "visual":
             self.engine.add_visual(rec["key"], _pose2(rec["pose"]), np.asarray(rec["cov_map"], float),
                                    bool(rec["converged"]), rec.get("quality"))
@@ -143,7 +147,7 @@ class VehicleProcessor:
         self.clock.check("frame", stamp)
         pred = self.engine.predict(stamp)
         visual = None
-        if pred is not None:
+        if pred is not None and self.n_frames % self.visual_every == 0:
             T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
             visual = self.localizer.localize(images, T_init, stamp)  # BadInput("map_coverage") propagates
         key = self.engine.add_frame(stamp)
@@ -154,6 +158,7 @@ class VehicleProcessor:
                          "quality": visual.quality})
         self.journal.append(self.name, *recs)
         self.clock.accept("frame", stamp)
+        self.n_frames += 1
         outs = []
         if visual is not None:
             gate = self.engine.add_visual(key, _pose2(visual.pose), visual.cov_map, visual.converged, visual.quality)

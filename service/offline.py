@@ -29,7 +29,7 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
 
     Returns:
         dict with ``stamps`` [K], ``poses`` [K, 3] (the engine's smoothed trajectory),
-        ``fused`` (list of pose_fused bodies as published online) and ``errors`` (codes).
+        ``fused``/``visual`` (pose_fused/pose_visual bodies as published online) and ``errors`` (codes).
     """
     drive_dir = find_drive(dataset, drive)
     if conf is None:
@@ -38,9 +38,11 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
     engine = (engine_factory or default_engine_factory)(vehicle, setup, conf)
     localizer = (localizer_factory or default_localizer_factory)(vehicle, setup, conf)
     journal = Journal(":memory:")
-    proc = VehicleProcessor(vehicle, engine, localizer, setup.origin, journal, conf["limits"]["max_future_s"])
+    proc = VehicleProcessor(vehicle, engine, localizer, setup.origin, journal, conf["limits"]["max_future_s"],
+                            conf["localizer"]["every_n"])
     limits = Limits(conf["limits"]["max_payload_bytes"], conf["limits"]["max_image_side"])
     fused: list[dict] = []
+    visual: list[dict] = []
     errors: list[str] = []
     for ev in events(drive_dir, max_frames):
         d = ev.data
@@ -55,8 +57,10 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
                           for c, p in d["images"].items()}
                 outs: list[Output] = proc.on_camera_set(ev.stamp, images)
                 fused += [o.body for o in outs if o.stream == "pose/fused"]
+                visual += [o.body for o in outs if o.stream == "pose/visual"]
         except BadInput as e:
             errors.append(e.code)
     stamps, poses = engine.trajectory()
     journal.close()
-    return {"stamps": np.asarray(stamps), "poses": np.asarray(poses), "fused": fused, "errors": errors}
+    return {"stamps": np.asarray(stamps), "poses": np.asarray(poses), "fused": fused, "visual": visual,
+            "errors": errors}

@@ -1,7 +1,7 @@
 """Wire protocol v1 of the localization service (documented in ``docs/PROTOCOL.md``).
 
 Every message is ``header + b"\\n" + body``: ``header`` is one line of compact UTF-8 JSON (an
-object with at least ``"v"`` (schema version) and ``"type"``), ``body`` is an optional binary
+object with at least ``"schema"`` (the schema version) and ``"type"``), ``body`` is an optional binary
 payload (encoded or raw image bytes). JSON messages without a body may omit the newline.
 Any zenoh client in any language can split at the first ``\\n`` and parse JSON.
 
@@ -108,8 +108,8 @@ def parse_key(prefix: str, key: str) -> tuple[str, str, str | None]:
 
 # framing ------------------------------------------------------------------------------------
 def pack(header: dict[str, Any], body: bytes = b"") -> bytes:
-    """Header dict (``v`` added) + optional binary body -> wire bytes."""
-    head = json.dumps({"v": SCHEMA_VERSION, **header}, separators=(",", ":"), allow_nan=False)
+    """Header dict (``schema`` added) + optional binary body -> wire bytes."""
+    head = json.dumps({"schema": SCHEMA_VERSION, **header}, separators=(",", ":"), allow_nan=False)
     return head.encode() + b"\n" + body if body else head.encode()
 
 
@@ -120,12 +120,14 @@ def unpack(payload: bytes, expect_type: str, max_bytes: int) -> tuple[dict[str, 
     head, _, body = bytes(payload).partition(b"\n")
     try:
         header = json.loads(head.decode("utf-8"), parse_constant=_reject_constant)
+    except BadInput:
+        raise
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
         raise BadInput("malformed", f"{expect_type} header is not JSON: {e}") from None
     if not isinstance(header, dict):
         raise BadInput("malformed", f"{expect_type} header is not a JSON object")
-    if header.get("v") != SCHEMA_VERSION:
-        raise BadInput("schema_version", f"{expect_type} has schema version {header.get('v')!r}, "
+    if header.get("schema") != SCHEMA_VERSION:
+        raise BadInput("schema_version", f"{expect_type} has schema version {header.get('schema')!r}, "
                                          f"this service speaks {SCHEMA_VERSION}")
     if header.get("type") != expect_type:
         raise BadInput("malformed", f"expected type {expect_type!r}, got {header.get('type')!r}")

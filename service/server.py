@@ -175,19 +175,18 @@ class VehicleWorker:
         if wait > 0 and (last_odom is None or last_odom < stamp) and time.monotonic() - oldest < wait:
             return  # odometry for this stamp is probably still on its way
         self.assembler.take(stamp, frames)
-        self.sets_handled += 1
         try:
             images = {c: self._decode(f) for c, f in frames.items()}
             t0 = time.monotonic()
             outs = self.proc.on_camera_set(stamp, images)
+            self.compute_ms.append(1e3 * (time.monotonic() - t0))
+            self._publish(outs)
+            if any(o.stream == "pose/fused" for o in outs):
+                self.latency_ms.append(1e3 * (time.monotonic() - max(f.arrival for f in frames.values())))
         except P.BadInput as e:
             self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
-            return
-        done = time.monotonic()
-        self.compute_ms.append(1e3 * (done - t0))
-        self._publish(outs)
-        if any(o.stream == "pose/fused" for o in outs):
-            self.latency_ms.append(1e3 * (time.monotonic() - max(f.arrival for f in frames.values())))
+        finally:
+            self.sets_handled += 1
 
     def _decode(self, f: Frame) -> np.ndarray:
         header, body, key, ros = f.payload
@@ -248,7 +247,8 @@ class Service:
         for name, vconf in conf["vehicles"].items():
             setup = load_vehicle_setup(vconf, conf)
             proc = VehicleProcessor(name, engine_factory(name, setup, conf), localizer_factory(name, setup, conf),
-                                    setup.origin, self.journal, conf["limits"]["max_future_s"])
+                                    setup.origin, self.journal, conf["limits"]["max_future_s"],
+                                    conf["localizer"]["every_n"])
             self._restored[name] = proc.restore()
             self.workers[name] = VehicleWorker(self, name, proc, setup.rig)
         if conf["ros2"]["enabled"]:

@@ -21,6 +21,7 @@ localizer:
   threads: null
   sat_size: 256              # satellite patch side (px) cut around the predicted pose
   sat_mpp: 0.32              # its resolution (m/px)
+  every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
 fusion: {}
 sync:

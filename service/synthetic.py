@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import time
 from pathlib import Path
 
@@ -24,11 +23,14 @@ from .drive import ground_truth
 from .localizer import VisualEstimate
 
 
-def _camera_entry(size: tuple[int, int], yaw_deg: float) -> dict:
+def _cameras_meta(names: tuple[str, ...], size: tuple[int, int]) -> dict:
+    """The simulator's meta.json ``cameras`` layout for a small pinhole rig (90 deg field of view)."""
     w, h = size
-    f = 0.5 * w / math.tan(math.radians(45))
-    T = camera_extrinsics(yaw_deg, 1.65).matrix().double().numpy()
-    return {"K": [[f, 0, (w - 1) / 2], [0, f, (h - 1) / 2], [0, 0, 1]], "size": [w, h], "T_cam2body": T.tolist()}
+    f = 0.5 * w
+    yaws = {"front": 0.0, "FL": 0.0, "RR": 180.0, "SL": -90.0, "SR": 90.0}
+    return {"names": list(names), "size": [w, h],
+            "intrinsics": [[w, h, f, f, (w - 1) / 2, (h - 1) / 2] for _ in names],
+            "extrinsics": [camera_extrinsics(yaws.get(n, 0.0), 1.65).matrix().double().tolist() for n in names]}
 
 
 def write_test_drive(root: str | Path, n_frames: int = 60, cameras: tuple[str, ...] = ("front",),
@@ -56,8 +58,7 @@ def write_test_drive(root: str | Path, n_frames: int = 60, cameras: tuple[str, .
         wr.writerow(["stamp", "frame", *cameras])
         wr.writerows(rows)
     meta = json.loads((drive / "meta.json").read_text())
-    yaws = {"front": 0.0, "FL": 0.0, "RR": 180.0, "SL": -90.0, "SR": 90.0}
-    meta["cameras"] = {c: _camera_entry(size, yaws.get(c, 0.0)) for c in cameras}
+    meta["cameras"] = _cameras_meta(cameras, size)
     meta["rig"] = "front" if len(cameras) == 1 else "surround"
     (drive / "meta.json").write_text(json.dumps(meta, indent=1))
     return drive

@@ -29,8 +29,12 @@ class VehicleSetup:
 
 
 def _camera_entries(cams: Any) -> dict[str, dict]:
-    if isinstance(cams, dict) and "names" in cams:  # {names: [...], <field>: {name: ...}}
-        return {n: {k: v[n] for k, v in cams.items() if isinstance(v, dict) and n in v} for n in cams["names"]}
+    """Camera entries by name from a drive meta.json ``cameras`` block (the simulator's layout:
+    ``names``, shared ``size``, per-camera ``intrinsics`` (w, h, fx, fy, cx, cy) and 4x4 ``extrinsics``)
+    or from a config mapping ``{name: {K, size, T_cam2body}}``."""
+    if isinstance(cams, dict) and "names" in cams:
+        return {n: {"intrinsics": cams["intrinsics"][i], "size": cams.get("size"),
+                    "T_cam2body": cams["extrinsics"][i]} for i, n in enumerate(cams["names"])}
     if isinstance(cams, list):
         return {c["name"]: c for c in cams}
     if isinstance(cams, dict):
@@ -40,11 +44,12 @@ def _camera_entries(cams: Any) -> dict[str, dict]:
 
 def _camera(name: str, c: dict) -> tuple[np.ndarray, tuple[int, int], np.ndarray]:
     K = np.asarray(c.get("K", c.get("intrinsics")), float)
-    if K.shape == (4,):  # fx, fy, cx, cy
-        K = np.array([[K[0], 0, K[2]], [0, K[1], K[3]], [0, 0, 1.0]])
     size = c.get("size") or (c.get("width"), c.get("height"))
+    if K.shape == (6,):  # Camera data: w, h, fx, fy, cx, cy
+        size = size if size and None not in size else (K[0], K[1])
+        K = np.array([[K[2], 0, K[4]], [0, K[3], K[5]], [0, 0, 1.0]])
     T = np.asarray(c.get("T_cam2body", c.get("extrinsics")), float)
-    if K.shape != (3, 3) or T.shape not in ((4, 4), (3, 4)) or None in size:
+    if K.shape != (3, 3) or T.shape not in ((4, 4), (3, 4)) or size is None or None in size:
         raise ConfigError(f"camera {name!r}: need K 3x3, size (w, h) and T_cam2body 4x4, got {sorted(c)}")
     if T.shape == (3, 4):
         T = np.vstack([T, [0, 0, 0, 1.0]])

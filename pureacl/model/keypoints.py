@@ -31,15 +31,16 @@ class Keypoints:
     score: torch.Tensor
 
 
-def sample_maps(maps: torch.Tensor, p2D: torch.Tensor) -> torch.Tensor:
+def sample_maps(maps: torch.Tensor, p2D: torch.Tensor, padding: str = "border") -> torch.Tensor:
     """Bilinear samples of ``maps [M, C, h, w]`` at ``p2D [M, P, 2]`` (pixels of that map) -> ``[M, P, C]``.
 
-    Outside the map, border values are repeated.
+    Outside the map, border values are repeated (``padding='border'``) or fade to 0 within one
+    pixel (``'zeros'``).
     """
     h, w = maps.shape[-2:]
     scale = p2D.new_tensor([2.0 / max(w - 1, 1), 2.0 / max(h - 1, 1)])
     grid = (p2D * scale - 1).unsqueeze(2)
-    out = F.grid_sample(maps, grid, mode="bilinear", padding_mode="border", align_corners=True)
+    out = F.grid_sample(maps, grid, mode="bilinear", padding_mode=padding, align_corners=True)
     return out.squeeze(-1).transpose(1, 2)
 
 

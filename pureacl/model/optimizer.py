@@ -22,12 +22,13 @@ from ..geometry import J_project_ground_to_sat, OrthoCamera, Pose2, wrap_angle
 from .keypoints import sample_maps
 
 DIAG_EPS = 1e-9
+EPS_EYE = DIAG_EPS * torch.eye(3, dtype=torch.float64)
 
 
 @dataclass
 class SatLevel:
     """Satellite maps of one level: ``maps [B, C, h, w]`` stacks features (D), then, for
-    ``grad_mode='central'``, their u and v gradients (2 D), then V and the detached O."""
+    ``grad_mode='central'``, their u and v gradients (2 D), then the weight ``V * O.detach()``."""
 
     maps: torch.Tensor
     camera: OrthoCamera
@@ -62,7 +63,7 @@ def make_sat_level(feat: torch.Tensor, V: torch.Tensor, O: torch.Tensor, camera:
         parts += list(central_gradients(feat))
     elif grad_mode != "bilinear":
         raise ValueError(f"unknown grad_mode {grad_mode!r} (central, bilinear)")
-    parts += [V.unsqueeze(1), O.detach().unsqueeze(1)]
+    parts.append((V * O.detach()).unsqueeze(1))
     return SatLevel(torch.cat(parts, 1), camera, feat.shape[1], grad_mode)
 
 
@@ -114,20 +115,22 @@ def residuals(problem: LevelProblem, T: torch.Tensor, jacobians: bool = True
 
     Returns:
         ``r [B, P, D]``, ``J_r_T [B, P, D, 3]`` (or None) and point weights ``w [B, P]``
-        (zero for invalid points and points outside the satellite level).
+        (zero for invalid points and points outside the satellite level: with ``central``
+        gradients the maps fade to zero over the half pixel beyond the border, so the cost is
+        continuous; ``bilinear`` cuts off at the border).
     """
     sat = problem.sat
     p2D, J_p2D_T = J_project_ground_to_sat(Pose2(T), problem.p3D_body, sat.camera)
     D = sat.dim
     if sat.grad_mode == "central":
-        s = sample_maps(sat.maps, p2D)
+        s = sample_maps(sat.maps, p2D, padding="zeros")
         F_sat, J_F_p2D = s[..., :D], torch.stack([s[..., D:2 * D], s[..., 2 * D:3 * D]], -1)
-        conf = s[..., 3 * D:]
+        inside = problem.valid
     else:
         s, J_s = sample_bilinear_with_grad(sat.maps, p2D)
-        F_sat, J_F_p2D, conf = s[..., :D], J_s[..., :D, :], s[..., D:]
-    inside = sat.camera.in_image(p2D) & problem.valid
-    w = conf[..., 0] * conf[..., 1] * problem.w_grd * inside
+        F_sat, J_F_p2D = s[..., :D], J_s[..., :D, :]
+        inside = sat.camera.in_image(p2D) & problem.valid
+    w = s[..., -1] * problem.w_grd * inside
     r = F_sat - problem.f_grd
     J = J_F_p2D @ J_p2D_T if jacobians else None
     return r, J, w
@@ -141,71 +144,107 @@ def normal_equations(r: torch.Tensor, J: torch.Tensor, W: torch.Tensor) -> tuple
     return g, H
 
 
-def lm_step(H: torch.Tensor, g: torch.Tensor, lam: torch.Tensor | float) -> tuple[torch.Tensor, torch.Tensor]:
-    """Damped step ``delta = -(H + lam diag(H))^-1 g`` -> ``delta [B, 3]``, ``ok [B]`` (factorised)."""
-    diag = torch.diagonal(H, dim1=-2, dim2=-1)
-    Hd = H + torch.diag_embed(lam * diag + DIAG_EPS)
+def damping_matrix(lam: torch.Tensor | float, dtype=None, device=None) -> torch.Tensor:
+    """``[3, 3]`` factor ``1 + lam I``: ``H * damping_matrix(lam)`` is ``H + lam diag(H)``."""
+    eye = torch.eye(3, dtype=dtype, device=device)
+    return 1 + lam * eye
+
+
+def lm_step(H: torch.Tensor, g: torch.Tensor, lam: torch.Tensor | float | None = None,
+            damping: torch.Tensor | None = None, eps_eye: torch.Tensor | None = None
+            ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Damped step ``delta = -(H + lam diag(H))^-1 g`` -> ``delta [B, 3]``, ``ok [B]`` (factorised).
+
+    ``damping`` (from :func:`damping_matrix`) and ``eps_eye`` (``EPS_EYE`` in H's dtype) may be
+    passed instead of ``lam`` to save work in loops.
+    """
+    if damping is None:
+        damping = damping_matrix(lam, H.dtype, H.device)
+    Hd = torch.addcmul(EPS_EYE.to(H) if eps_eye is None else eps_eye, H, damping)
     L, info = torch.linalg.cholesky_ex(Hd)
     ok = info == 0
     if not bool(ok.all()):
-        eye = torch.eye(3, dtype=H.dtype, device=H.device).expand_as(H)
-        L, _ = torch.linalg.cholesky_ex(torch.where(ok[:, None, None], Hd, eye))
+        eye = torch.eye(3, dtype=H.dtype, device=H.device)
+        L, _ = torch.linalg.cholesky_ex(torch.where(ok[:, None, None], Hd, eye.expand_as(H)))
         g = torch.where(ok[:, None], g, torch.zeros_like(g))
-    delta = -torch.cholesky_solve(g.unsqueeze(-1), L).squeeze(-1)
-    return delta, ok
+    return -torch.cholesky_solve(g.unsqueeze(-1), L).squeeze(-1), ok
+
+
+def _reduction_matrix() -> torch.Tensor:
+    """``[63, 12]`` map from the point sums ``Q[i, j]`` to the 9 entries of ``H / a^2`` and 3 of ``g / a``.
+
+    ``i`` indexes the Gram matrix of (r, G_u, G_v) (0: r.r, 1: G_u.r, 2: G_v.r, 4: G_u.G_u,
+    5: G_u.G_v, 8: G_v.G_v) and ``j`` the monomials (1, dE, dN, dE^2, dE dN, dN dE, dN^2) of the
+    point's map offset from the body origin.
+    """
+    M = torch.zeros(9, 7, 12, dtype=torch.float64)
+    terms = {  # output index -> [(i, j, coefficient)]
+        0: [(4, 0, 1)], 1: [(5, 0, -1)], 2: [(4, 2, -1), (5, 1, -1)],
+        4: [(8, 0, 1)], 5: [(5, 2, 1), (8, 1, 1)], 8: [(4, 6, 1), (5, 4, 2), (8, 3, 1)],
+        9: [(1, 0, 1)], 10: [(2, 0, -1)], 11: [(1, 2, -1), (2, 1, -1)],
+    }
+    for k, lst in terms.items():
+        for i, j, c in lst:
+            M[i, j, k] = c
+    for a, b in ((3, 1), (6, 2), (7, 5)):  # symmetric entries of H
+        M[..., a] = M[..., b]
+    return M.reshape(63, 12)
+
+
+REDUCTION = _reduction_matrix()
 
 
 class ReducedSystem:
     """Fast path of :func:`residuals` + :func:`normal_equations` for ``grad_mode='central'``.
 
-    The same analytic chain, contracted per point before the sum: with ``G = J_F_p2D [D, 2]`` and
-    ``J_p2D_T = [[a, 0, ju], [0, -a, jv]]`` (``a = 1/mpp``), ``H_p = J_p2D_T^T (G^T G) J_p2D_T`` and
-    ``g_p = J_p2D_T^T (G^T r)``. One ``grid_sample`` and a few [B, 9, P] products per iteration.
+    The same analytic chain ``J_r_T = J_F_p2D @ J_p2D_T``, contracted before the sum over points:
+    with ``G = J_F_p2D`` ([D, 2]) and ``J_p2D_T = a [[1, 0, -dN], [0, -1, -dE]]`` (``a = 1/mpp``,
+    (dE, dN) the point's map offset from the body origin), every entry of
+    ``H = sum_p W_p J_p2D_T^T G^T G J_p2D_T`` and ``g = sum_p W_p J_p2D_T^T G^T r`` is a linear
+    combination of sums ``Q = sum_p W_p gram(r, G_u, G_v) (x) (1, dE, dN, dE^2, ...)``, one
+    batched matmul. An iteration is one ``grid_sample`` and about 25 tensor operations.
     """
 
     def __init__(self, problem: LevelProblem, robust: str, robust_scale: float):
         sat = problem.sat
         if sat.grad_mode != "central":
             raise ValueError("ReducedSystem needs grad_mode='central'")
+        if robust not in ("cauchy", "l2"):
+            raise ValueError("ReducedSystem supports the cauchy and l2 costs")
         p = problem.p3D_body
-        self.px, self.py = p[..., 0], -p[..., 1]  # planar body frame (forward, left)
-        self.f = problem.f_grd.transpose(1, 2)  # [B, D, P]
+        B, P, D = p.shape[0], p.shape[1], sat.dim
+        self.p_plane = torch.stack([p[..., 0], -p[..., 1]], -1)  # planar body frame (forward, left)
+        f = problem.f_grd.transpose(1, 2)
+        self.f = torch.cat([f, torch.zeros_like(f), torch.zeros_like(f)], 1)  # subtract from (F, G_u, G_v)
         self.wg = problem.w_grd * problem.valid
         cam = sat.camera.data
-        self.w, self.h = float(cam[0, 0]), float(cam[0, 1])
-        self.a = 1.0 / cam[:, 2:3]
-        self.cu, self.cv, self.e0, self.n0 = cam[:, 3:4], cam[:, 4:5], cam[:, 5:6], cam[:, 6:7]
-        self.gu, self.gv = 2.0 / max(self.w - 1, 1), 2.0 / max(self.h - 1, 1)
-        self.maps, self.D = sat.maps, sat.dim
-        self.robust, self.robust_scale = robust, robust_scale
+        size = cam[:, 0:2]
+        gs = 2.0 / (size - 1).clamp(min=1)  # pixel -> grid_sample coordinates
+        a = 1.0 / cam[:, 2:3]
+        self.k = torch.stack([a[:, 0] * gs[:, 0], -a[:, 0] * gs[:, 1]], -1).unsqueeze(1)  # [B, 1, 2]
+        self.off = cam[:, 3:5] * gs - 1 - cam[:, 5:7] * self.k[:, 0]  # grid = (t + d) * k + off
+        self.ones = torch.ones(B, P, 1, dtype=p.dtype, device=p.device)
+        self.scale = torch.cat([(a * a).expand(B, 9), a.expand(B, 3)], -1)
+        self.R = REDUCTION.to(p)
+        self.maps, self.D, self.B = sat.maps, D, B
+        self.inv_c2 = 1.0 / robust_scale**2 if robust == "cauchy" else 0.0
 
     def __call__(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``T [B, 3]`` -> gradient ``g [B, 3]``, Hessian ``H [B, 3, 3]``, contributing points ``[B]``."""
-        D, a = self.D, self.a
-        c, s = torch.cos(T[:, 2:3]), torch.sin(T[:, 2:3])
-        dE = c * self.px - s * self.py  # map offset of the point from the body origin
-        dN = s * self.px + c * self.py
-        u = self.cu + (dE + T[:, 0:1] - self.e0) * a
-        v = self.cv - (dN + T[:, 1:2] - self.n0) * a
-        grid = torch.stack([u * self.gu - 1, v * self.gv - 1], -1).unsqueeze(2)
-        smp = F.grid_sample(self.maps, grid, mode="bilinear", padding_mode="border", align_corners=True)[..., 0]
-        r = smp[:, :D] - self.f
-        Y = torch.stack([smp[:, D:2 * D], smp[:, 2 * D:3 * D], r], 1)  # [B, 3, D, P]: Gu, Gv, r
-        M = (Y[:, [0, 0, 1, 0, 1, 2]] * Y[:, [0, 1, 1, 2, 2, 2]]).sum(2)  # uu, uv, vv, ur, vr, rr
-        inside = (u >= -0.5) & (u <= self.w - 0.5) & (v >= -0.5) & (v <= self.h - 0.5)
-        w = smp[:, 3 * D] * smp[:, 3 * D + 1] * self.wg * inside
-        _, drho = robust_cost(M[:, 5], self.robust, self.robust_scale)
-        ju, jv = -dN * a, -dE * a  # du/dyaw, dv/dyaw
-        auu, auv, avv, bu, bv = M[:, 0], M[:, 1], M[:, 2], M[:, 3], M[:, 4]
-        k1, k2 = auu * ju + auv * jv, auv * ju + avv * jv
-        q = torch.stack([auu, auv, avv, k1, k2, ju * k1 + jv * k2, bu, bv, ju * bu + jv * bv], 1)
-        S = (q * (w * drho).unsqueeze(1)).sum(-1)  # [B, 9]
-        a = a[:, 0]
-        a2 = a * a
-        H = torch.stack([a2 * S[:, 0], -a2 * S[:, 1], a * S[:, 3], -a2 * S[:, 1], a2 * S[:, 2], -a * S[:, 4],
-                         a * S[:, 3], -a * S[:, 4], S[:, 5]], -1).view(-1, 3, 3)
-        g = torch.stack([a * S[:, 6], -a * S[:, 7], S[:, 8]], -1)
-        return g, H, (w > 0).sum(-1)
+        B, D = self.B, self.D
+        c, s = torch.cos(T[:, 2]), torch.sin(T[:, 2])
+        RT = torch.stack([c, s, -s, c], -1).view(B, 2, 2)
+        d = torch.bmm(self.p_plane, RT)  # [B, P, 2] (dE, dN)
+        grid = torch.addcmul(torch.addcmul(self.off, T[:, :2], self.k[:, 0]).unsqueeze(1), d, self.k)
+        smp = F.grid_sample(self.maps, grid.unsqueeze(2), mode="bilinear", padding_mode="zeros",
+                            align_corners=True)[..., 0]
+        Y = (smp[:, :3 * D] - self.f).view(B, 3, D, -1)  # r, G_u, G_v
+        gram = (Y.unsqueeze(1) * Y.unsqueeze(2)).sum(3).view(B, 9, -1)
+        w = smp[:, 3 * D] * self.wg
+        W = w / (gram[:, 0] * self.inv_c2 + 1)  # times the Cauchy weight rho'(|r|^2)
+        mono = torch.cat([self.ones, d, (d.unsqueeze(-1) * d.unsqueeze(-2)).view(B, -1, 4)], -1)  # [B, P, 7]
+        out = torch.bmm(gram * W.unsqueeze(1), mono).view(B, 63) @ self.R * self.scale
+        return out[:, 9:], out[:, :9].view(B, 3, 3), (w > 0).sum(-1)
 
 
 @dataclass
@@ -225,14 +264,20 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Run up to ``iterations`` LM steps from ``T [B, 3]``.
 
+    A sample takes no step where its factorisation fails or it has fewer than ``min_points``
+    points; with ``st.early_stop`` a sample stops once its step is below tolerance (or fails),
+    and the loop ends when all have stopped.
+
     Returns:
-        poses ``[B, 3]``, iterations taken ``[B]`` and converged ``[B]`` (last step below tolerance).
+        poses ``[B, 3]``, iterations taken ``[B]`` and converged ``[B]`` (a step below tolerance).
     """
     B = T.shape[0]
     active = torch.ones(B, dtype=torch.bool, device=T.device)
     its = torch.zeros(B, dtype=torch.long, device=T.device)
     converged = torch.zeros_like(active)
-    fast = ReducedSystem(problem, st.robust, st.robust_scale) if problem.sat.grad_mode == "central" else None
+    damping, eps_eye = damping_matrix(lam, T.dtype, T.device), EPS_EYE.to(T)
+    fast = ReducedSystem(problem, st.robust, st.robust_scale) \
+        if problem.sat.grad_mode == "central" and st.robust in ("cauchy", "l2") else None
     for i in range(iterations):
         if fast is not None:
             g, H, n = fast(T)
@@ -241,19 +286,19 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
             _, drho = robust_cost((r**2).sum(-1), st.robust, st.robust_scale)
             g, H = normal_equations(r, J, w * drho)
             n = (w > 0).sum(-1)
-        delta, ok = lm_step(H, g, lam)
-        enough = n >= st.min_points
-        step = ok & enough & active
-        T = T + delta * step[:, None]
+        delta, ok = lm_step(H, g, damping=damping, eps_eye=eps_eye)
+        step = ok & (n >= st.min_points) & active
+        T = torch.addcmul(T, delta, step.unsqueeze(1).to(T.dtype))
         its = its + step
-        small = (delta[:, :2].norm(dim=-1) < st.tol_translation) & (delta[:, 2].abs() < st.tol_yaw)
-        converged = converged | (small & step)
         if hook is not None:
             hook(i, T)
-        if st.early_stop:
-            active = active & ~small & ok & enough
-            if not bool(active.any()):
-                break
+        if st.early_stop or i == iterations - 1:
+            small = (delta[:, :2].norm(dim=-1) < st.tol_translation) & (delta[:, 2].abs() < st.tol_yaw)
+            converged = converged | (small & step)
+            if st.early_stop:
+                active = step & ~small
+                if not bool(active.any()):
+                    break
     return T, its, converged
 
 

@@ -64,6 +64,9 @@ def plot_confidence(diagnostics: dict[str, Any], images: torch.Tensor, sat_image
         ax.scatter(uv[:, 0], uv[:, 1], s=2, c=colour, label=label)
         c = cam.world2image(T.data[None, :2].to(cam.data)).cpu().numpy()[0]
         ax.plot(c[0], c[1], marker="*", color=colour, markersize=10)
+    S = sat_image.shape[-1]
+    ax.set_xlim(-0.5, S - 0.5)
+    ax.set_ylim(S - 0.5, -0.5)
     ax.legend(fontsize=6, loc="lower right")
     ax.set_title("satellite: keypoints under poses", fontsize=8)
     ax.axis("off")

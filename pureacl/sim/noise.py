@@ -49,7 +49,8 @@ def hash01(*coords: np.ndarray, seed: int = 0) -> np.ndarray:
     acc = np.full(np.shape(coords[0]), h, dtype=np.uint32)
     with np.errstate(over="ignore"):
         for c in coords:
-            acc = (acc ^ np.nan_to_num(np.asarray(c, np.float64), nan=0, posinf=0, neginf=0).astype(np.int64).astype(np.uint32)) * np.uint32(16777619)
+            q = np.nan_to_num(np.asarray(c, np.float64), nan=0, posinf=0, neginf=0)
+            acc = (acc ^ q.astype(np.int64).astype(np.uint32)) * np.uint32(16777619)
             acc ^= acc >> np.uint32(13)
             acc *= np.uint32(0x5BD1E995)
             acc ^= acc >> np.uint32(15)

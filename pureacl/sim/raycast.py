@@ -63,11 +63,13 @@ class GroundRenderer:
         cameras: one single :class:`Camera` per rig camera (its size is the output size).
         T_cam2body: one :class:`Pose3` per camera.
         max_range_m: rays stop here (haze beyond).
+        haze_m: distance scale of the aerial perspective (None: no haze, for exact colour checks).
     """
 
     def __init__(self, cameras: list[Camera], T_cam2body: list[Pose3], max_range_m: float = 150.0,
-                 chunk_rays: int = 65536):
+                 chunk_rays: int = 65536, haze_m: float | None = HAZE_M):
         self.cameras, self.T_cam2body = cameras, T_cam2body
+        self.haze_m = haze_m
         self.max_range, self.chunk = float(max_range_m), int(chunk_rays)
         self.sizes, self.rays_body, self.origins_body = [], [], []
         for cam, T in zip(cameras, T_cam2body):
@@ -130,13 +132,13 @@ class GroundRenderer:
             tg = t_ground[ground]
             p = O[None] + tg[:, None] * D[ground]
             col = sample_raster(scene.albedo, scene.town, p[:, 0], p[:, 1])
-            rgb[ground] = _haze(col, tg, light)
+            rgb[ground] = _haze(col, tg, light, self.haze_m)
             depth[ground] = tg
         if obj.any():
             k = best[obj]
             lam = 0.58 + 0.5 * np.clip(hits.normal[k] @ time.sun_dir, 0, None)
             col = hits.rgb[k] * lam[:, None] * light
-            rgb[obj] = _haze(col, best_t[obj], light)
+            rgb[obj] = _haze(col, best_t[obj], light, self.haze_m)
             depth[obj] = best_t[obj]
         moving_px = np.zeros(n, bool)
         moving_px[obj] = hits.moving[best[obj]]
@@ -144,8 +146,10 @@ class GroundRenderer:
         return img, obj, moving_px, ground, depth
 
 
-def _haze(col: np.ndarray, t: np.ndarray, light: np.ndarray) -> np.ndarray:
-    f = np.exp(-t / HAZE_M)[:, None]
+def _haze(col: np.ndarray, t: np.ndarray, light: np.ndarray, haze_m: float | None) -> np.ndarray:
+    if haze_m is None:
+        return col
+    f = np.exp(-t / haze_m)[:, None]
     return col * f + (1 - f) * SKY_HORIZON * light
 
 
@@ -169,8 +173,7 @@ def _candidates_and_hits(prims: P.Primitives, cen, rad, O, D, scene: Scene) -> _
     k_idx, r_idx = np.nonzero(mask)
     nb, nc = len(prims.box), len(prims.cyl)
     out = []
-    for shape, lo, hi, fn in (("box", 0, nb, _hit_boxes), ("cyl", nb, nb + nc, _hit_cyls),
-                              ("ell", nb + nc, len(cen), _hit_ells)):
+    for lo, hi, fn in ((0, nb, _hit_boxes), (nb, nb + nc, _hit_cyls), (nb + nc, len(cen), _hit_ells)):
         sel = (k_idx >= lo) & (k_idx < hi)
         if sel.any():
             out.append(fn(prims, k_idx[sel] - lo, r_idx[sel], O, D, scene))

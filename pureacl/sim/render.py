@@ -48,13 +48,13 @@ def satellite_top(scene: Scene, parked: P.Primitives) -> np.ndarray:
     light = time.brightness * np.array(time.tint)
     sun = time.sun_dir
     items = []  # (top height, draw fn)
-    for (cx, cy, z0, z1, hx, hy, yaw), rgb, kind, tex in zip(prims.box, prims.box_rgb, prims.box_kind, prims.box_tex):
+    for (cx, cy, _z0, z1, hx, hy, yaw), rgb, kind, tex in zip(prims.box, prims.box_rgb, prims.box_kind, prims.box_tex):
         items.append((z1, _box_top_fn(paint, cx, cy, hx, hy, yaw, rgb, kind, tex, light)))
-    for (cx, cy, z0, z1, r), rgb, kind in zip(prims.cyl, prims.cyl_rgb, prims.cyl_kind):
+    for (cx, cy, _z0, z1, r), rgb, kind in zip(prims.cyl, prims.cyl_rgb, prims.cyl_kind):
         if kind == P.POLE:
             items.append((z1, _disc_fn(paint, cx, cy, max(r, 0.12), rgb * light * 0.8)))
     canopy = np.array(time.canopy_rgb)
-    for (cx, cy, cz, rx, ry, rz), kind, tex in zip(prims.ell, prims.ell_kind, prims.ell_tex):
+    for (cx, cy, cz, rx, _ry, rz), kind, tex in zip(prims.ell, prims.ell_kind, prims.ell_tex):
         if kind == P.CANOPY:
             items.append((cz + rz, ("canopy", cx, cy, rx, tex)))
     items.sort(key=lambda it: it[0])

@@ -87,11 +87,11 @@ def shadow_raster(town: T.Town, prims: P.Primitives, time: TimeOfCapture) -> np.
     # horizontal shadow offset per metre of height, away from the sun
     away = -time.sun_dir[:2] / np.cos(time.sun_elevation) / np.tan(time.sun_elevation)
     strength = int(255 * time.leaf_cover * 0.8)
-    for (cx, cy, cz, rx, _, rz), kind in zip(prims.ell, prims.ell_kind):
+    for (cx, cy, cz, rx, _, _rz), kind in zip(prims.ell, prims.ell_kind):
         c = np.array([cx, cy]) + away * cz
         if kind == P.CANOPY and strength > 0:
             paint.disc(c, rx * 1.05, strength)
-    for (cx, cy, z0, z1, r), kind in zip(prims.cyl, prims.cyl_kind):
+    for cx, cy, _z0, z1, r in prims.cyl:
         base = np.array([cx, cy])
         paint.line(np.array([base, base + away * z1]), max(2 * r, 0.15), 200)
     for (cx, cy, z0, z1, hx, hy, yaw), kind in zip(prims.box, prims.box_kind):

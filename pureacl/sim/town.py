@@ -71,8 +71,8 @@ class _Painter:
                           cv2.LINE_8, SHIFT)
 
     def disc(self, c: np.ndarray, radius_m: float, value) -> None:
-        cv2.circle(self.r, tuple(int(v) for v in self.px(np.asarray(c))), int(round(radius_m / self.mpp * (1 << SHIFT))),
-                   value, -1, cv2.LINE_8, SHIFT)
+        r = int(round(radius_m / self.mpp * (1 << SHIFT)))
+        cv2.circle(self.r, tuple(int(v) for v in self.px(np.asarray(c))), r, value, -1, cv2.LINE_8, SHIFT)
 
     def poly(self, pts: np.ndarray, value) -> None:
         cv2.fillPoly(self.r, [self.px(pts)], value, cv2.LINE_8, SHIFT)
@@ -320,7 +320,8 @@ def _street_furniture(rng, b: P.PrimitiveBuilder, occ: _Occupancy, net: RoadNetw
             side = rng.choice([-1.0, 1.0])
             for d in np.arange(s[idx[0]] + rng.uniform(0, 5), s[idx[-1]], rng.uniform(9, 15)):
                 i = int(np.searchsorted(s, d))
-                q = road.pts[i] + side * nrm[i] * (road.width / 2 + SIDEWALK_W - 0.9 + (2.5 if road.parking[int(side < 0)] else 0))
+                park = 2.5 if road.parking[int(side < 0)] else 0.0
+                q = road.pts[i] + side * nrm[i] * (road.width / 2 + SIDEWALK_W - 0.9 + park)
                 _tree(rng, b, *q)
         side = rng.choice([-1.0, 1.0])
         for d in np.arange(s[idx[0]] + 3, s[idx[-1]], rng.uniform(24, 34)):

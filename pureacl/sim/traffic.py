@@ -38,7 +38,7 @@ def make_traffic(town: Town, ego: Trajectory, seed: int, n_cars: int, n_walkers:
     rng = np.random.default_rng([town.seed, 61, seed])
     duration = float(ego.t[-1])
     cars = []
-    for i in range(n_cars * 2):
+    for _ in range(n_cars * 2):
         if len(cars) >= n_cars:
             break
         path = route_polyline(rng, town.roads, conf["speed_max"] * duration + 20, conf["lane_change_prob"])

@@ -23,7 +23,7 @@ from ..geometry.conventions import plane_to_body, wrap_angle
 DEFAULT_BASELINE_CONF: dict[str, Any] = {
     "search_m": 7.5,          # half-width of the (x, y) search window around the initial position (m)
     "yaw_range_deg": 15.0,    # half-width of the yaw search
-    "yaw_step_deg": 1.0,      # coarse yaw step, then a pass at yaw_step/4 around the best
+    "yaw_step_deg": 2.0,      # coarse yaw step, then a pass at yaw_step/4 around the best (parabolic refinement)
     "template_m": 25.0,       # half-width of the bird's-eye template (m)
     "max_distance_m": 30.0,   # ground points farther from the vehicle are not used
     "min_coverage": 0.02,     # fraction of template pixels that must be seen by a camera
@@ -109,7 +109,7 @@ def _parabola(a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> torch.Tensor
 
 def _search(sat_feat: torch.Tensor, feat: torch.Tensor, cameras: Camera, T_cam2body: Pose3, yaws: torch.Tensor,
             mpp: float, centre_px: torch.Tensor, conf: Mapping[str, Any]):
-    """Best (score, yaw index, u, v) over shifts of the template around ``centre_px``."""
+    """Best (per-yaw scores [J], yaw index, u, v) over shifts of the template around ``centre_px``."""
     half = int(round(conf["template_m"] / mpp))
     R = int(math.ceil(conf["search_m"] / mpp))
     tmpl, mask = ipm_templates(feat, cameras, T_cam2body, yaws, mpp, half, conf["max_distance_m"])
@@ -129,7 +129,7 @@ def _search(sat_feat: torch.Tensor, feat: torch.Tensor, cameras: Camera, T_cam2b
         dv += float(_parabola(ncc[j, a - 1, b], ncc[j, a, b], ncc[j, a + 1, b]))
     if 0 < b < ncc.shape[2] - 1:
         du += float(_parabola(ncc[j, a, b - 1], ncc[j, a, b], ncc[j, a, b + 1]))
-    return float(ncc[j, a, b]), j, u0 + du, v0 + dv
+    return ncc.flatten(1).max(1).values, j, u0 + du, v0 + dv
 
 
 @torch.no_grad()
@@ -158,9 +158,12 @@ def ipm_ncc_localize(images: torch.Tensor, cameras: Camera, T_cam2body: Pose3, s
         yaws = yaw0 + step * torch.arange(-n, n + 1, dtype=torch.float32)
         _, j, _, _ = _search(sat_feat, feat, cam, Tc, yaws, mpp, centre, conf)
         fine = yaws[j] + step / 4 * torch.arange(-3, 4, dtype=torch.float32)
-        _, k, u, v = _search(sat_feat, feat, cam, Tc, fine, mpp, centre, conf)
+        scores, k, u, v = _search(sat_feat, feat, cam, Tc, fine, mpp, centre, conf)
+        yaw = fine[k]
+        if 0 < k < len(fine) - 1:
+            yaw = yaw + step / 4 * _parabola(scores[k - 1], scores[k], scores[k + 1])
         p_map = scam.image2world(torch.tensor([[u, v]], dtype=torch.float64))[0]
-        out.append(torch.tensor([float(p_map[0]), float(p_map[1]), float(wrap_angle(fine[k]))], dtype=torch.float64))
+        out.append(torch.tensor([float(p_map[0]), float(p_map[1]), float(wrap_angle(yaw))], dtype=torch.float64))
     return Pose2(torch.stack(out))
 
 

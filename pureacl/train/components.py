@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+import yaml
 from torch.utils.data import Dataset
 
 from ..data import ford, kitti
@@ -30,8 +31,20 @@ def build_dataset(data_conf: Mapping[str, Any], split: str, overrides: Mapping[s
     if layout == "kitti":
         return kitti.KittiCrossView(data_conf["root"], split, conf)
     if layout == "ford":
-        return ford.FordCrossView(data_conf["root"], split, conf)
+        return ford.FordCrossView(data_conf["root"], ford_logs(data_conf["root"], split), conf)
     raise ValueError(f"unknown layout {layout!r}; choose from {LAYOUTS}")
+
+
+def ford_logs(root: str | Path, split: str) -> str | list[str]:
+    """The logs of a split listed in ``ROOT/splits.yaml`` (written by ``pureacl sim``), else ``split``
+    itself (a key of the loader's ``conf.splits`` or a log id)."""
+    path = Path(root) / "splits.yaml"
+    if path.exists():
+        with open(path) as f:
+            splits = yaml.safe_load(f) or {}
+        if split in splits:
+            return list(splits[split])
+    return split
 
 
 def reseed_dataset(dataset: Dataset, seed: int) -> None:

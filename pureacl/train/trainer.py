@@ -339,8 +339,9 @@ def train(conf: Mapping[str, Any], hooks: TrainHooks, resume: str | Path | None 
         step += 1
         running = {k: 0.9 * running.get(k, v) + 0.1 * v for k, v in values.items()}
         bar.update(1)
-        bar.set_postfix(loss=f"{running.get('loss/total', 0):.3f}",
-                        reproj=f"{running.get('metric/reprojection_error', math.nan):.2f}")
+        bar.set_postfix(loss=f"{running.get('loss/total', math.nan):.3f}",
+                        reproj=f"{running.get('loss/reproj', math.nan):.2f}",
+                        err_m=f"{running.get('metric/t_m', math.nan):.2f}")
         if step % int(t["log_every"]) == 0 or step == int(t["max_steps"]):
             values = _reduce_mean(values, info)
             if log is not None:

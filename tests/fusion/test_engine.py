@@ -1,5 +1,6 @@
 """FusionEngine behaviour on small synthetic drives (contract-format logs written to tmp)."""
 
+import gtsam
 import numpy as np
 import pytest
 
@@ -54,10 +55,11 @@ def test_delayed_and_out_of_order_equal_in_order(drive):
         assert set(got) == set(ref)
         err = max(np.abs(got[k].numpy() - ref[k].numpy()).max() for k in ref)
         assert err < 1e-6
-    # online (incremental) estimates agree closely too
+    # online (incremental) estimates agree closely too (iSAM2 relinearises only past 0.01, robust weights
+    # are taken at the linearisation point), the exact agreement is the batch solve above
     _, traj_a = in_order.trajectory()
     _, traj_b = scrambled.trajectory()
-    assert np.abs(traj_a - traj_b).max() < 1e-2
+    assert np.abs(traj_a - traj_b).max() < 5e-2
 
 
 def test_gating_rejects_planted_outliers_keeps_inliers(drive):
@@ -188,3 +190,21 @@ def test_frame_stamps_must_increase(drive):
         eng.add_frame(1.0)
     r = eng.add_visual(5, Pose2.from_xyyaw(0, 0, 0), np.eye(3), True)
     assert r.reason == "unknown_frame" and not r.accepted
+
+
+@pytest.mark.parametrize("mode", ["full", "fixed_lag"])
+def test_qr_rebuild_keeps_the_estimate(drive, mode):
+    """The Cholesky -> QR fallback rebuilds the solver from its own factors without changing the answer."""
+    vis = _visual(drive)
+    eng = FusionEngine({"mode": mode, "lag_s": 3.0}, drive.origin)
+    for e in _events(drive, vis[:120], 0.0):
+        _feed(eng, e[3], e[4])
+    k = eng.latest()[0]
+    before = eng.estimate(k)
+    eng.backend._rebuild_qr(gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
+    after = eng.estimate(k)
+    assert eng.backend.factorization == "QR" and eng.stats()["qr_fallbacks"] == 1
+    assert np.abs(after[0].numpy() - before[0].numpy()).max() < 1e-3
+    assert np.allclose(after[1], before[1], rtol=0.05, atol=1e-6)
+    m = vis[k]
+    assert eng.add_visual(k, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True).accepted

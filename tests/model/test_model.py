@@ -193,3 +193,16 @@ def test_checkpoint_roundtrip_and_missing_weights(build, tmp_path, monkeypatch):
     monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path))
     (tmp_path / "pureacl_front.pt").write_bytes(path.read_bytes())
     assert load_model().conf == model.conf
+
+
+@pytest.mark.parametrize("name", ["model_cpu", "model_gpu"])
+def test_shipped_configs_build_and_run(build, name):
+    from pureacl.config import load_config
+    from pureacl.model.backbone import num_parameters
+
+    model = PureACL(load_config(PureACL.default_conf, name)).eval()
+    n = num_parameters(model)
+    assert (n < 1_000_000) if name == "model_cpu" else (n > 10_000_000)
+    b = build.make_batch(W=64, H=32, S=64, seed=9)
+    res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
+    assert torch.isfinite(res.pose.data).all()

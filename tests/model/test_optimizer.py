@@ -36,14 +36,14 @@ def test_bilinear_gradient_matches_autograd(float64):
 
 def test_residual_jacobian_matches_autograd_bilinear(float64, build):
     T_gt = torch.tensor([[1.0, -2.0, 0.3], [-0.5, 0.7, -1.2]])
-    prob = build.known_problem(T_gt, sat_cams(2, 4, torch.float64), 12.0, grad_mode="bilinear")
+    prob = build.known_problem(T_gt, sat_cams(2, 4, torch.float64), 12.0, P=40, grad_mode="bilinear")
     T = T_gt + torch.tensor([0.37, -0.21, 0.05])
     _, J, w = residuals(prob, T)
 
     def r_of(T_):
         return residuals(prob, T_, jacobians=False)[0]
 
-    J_auto = torch.autograd.functional.jacobian(r_of, T)  # [B, P, D, B, 3]
+    J_auto = torch.autograd.functional.jacobian(r_of, T, vectorize=True)  # [B, P, D, B, 3]
     J_auto = torch.stack([J_auto[b, :, :, b] for b in range(2)])
     assert (w > 0).all()
     assert torch.allclose(J, J_auto, atol=1e-9)
@@ -52,10 +52,11 @@ def test_residual_jacobian_matches_autograd_bilinear(float64, build):
 def test_residual_jacobian_central_exact_on_linear_field(float64, build):
     """Central differences are exact on a field linear in position (away from the border)."""
     T_gt = torch.tensor([[0.5, 0.2, 0.1]])
-    prob = build.known_problem(T_gt, sat_cams(1, 2, torch.float64), 30.0, grad_mode="central", linear=True)
+    prob = build.known_problem(T_gt, sat_cams(1, 2, torch.float64), 30.0, P=40, grad_mode="central", linear=True)
     T = T_gt + torch.tensor([0.3, 0.4, -0.02])
     _, J, _ = residuals(prob, T)
-    J_auto = torch.autograd.functional.jacobian(lambda T_: residuals(prob, T_, jacobians=False)[0], T)[:, :, :, 0]
+    J_auto = torch.autograd.functional.jacobian(lambda T_: residuals(prob, T_, jacobians=False)[0], T,
+                                                vectorize=True)[:, :, :, 0]
     assert torch.allclose(J, J_auto, atol=1e-8)
 
 
@@ -155,3 +156,18 @@ def test_covariance_scales_with_noise_and_rotates_to_body(float64, build):
     c = torch.diag(torch.tensor([4.0, 1.0, 0.1]))[None]
     body = cov_map_to_body(c, torch.tensor([math.pi / 2]))  # heading north: forward = map y
     assert torch.allclose(body[0].diagonal(), torch.tensor([1.0, 4.0, 0.1]), atol=1e-12)
+
+
+def test_reduced_system_equals_explicit_jacobian_chain(float64, build):
+    from pureacl.model.optimizer import ReducedSystem, robust_cost
+
+    T_gt = torch.tensor([[1.0, -2.0, 0.3], [-0.5, 0.7, -2.2]])
+    prob = build.known_problem(T_gt, sat_cams(2, 4, torch.float64), 12.0)
+    prob.w_grd = torch.rand(prob.w_grd.shape, generator=torch.Generator().manual_seed(0))
+    T = T_gt + torch.tensor([[0.37, -0.21, 0.05], [-3.0, 2.0, -0.2]])
+    r, J, w = residuals(prob, T)
+    _, drho = robust_cost((r**2).sum(-1), "cauchy", 0.25)
+    g, H = normal_equations(r, J, w * drho)
+    g2, H2, n = ReducedSystem(prob, "cauchy", 0.25)(T)
+    assert torch.allclose(g, g2, rtol=1e-9, atol=1e-12) and torch.allclose(H, H2, rtol=1e-9, atol=1e-12)
+    assert torch.equal(n, (w > 0).sum(-1))

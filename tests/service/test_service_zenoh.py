@@ -36,7 +36,7 @@ def test_replay_produces_fused_poses_and_queryables(endpoint, client, drive1, ma
     stamps = [p["stamp"] for p in fused.poses]
     assert stamps == sorted(stamps) and len(set(stamps)) == len(stamps)
     p = fused.poses[-1]
-    assert p["v"] == P.SCHEMA_VERSION and np.asarray(p["cov"]).shape == (3, 3) and p["cov_frame"] == "map"
+    assert p["schema"] == P.SCHEMA_VERSION and np.asarray(p["cov"]).shape == (3, 3) and p["cov_frame"] == "map"
     assert abs(p["lat"] - svc.workers["car1"].proc.origin.lat) < 0.1
     assert visual.poses and all("accepted" in q and "quality" in q for q in visual.poses)
     traj = query_json(client, KEYS.trajectory, "trajectory")
@@ -52,8 +52,13 @@ def _good_image(stamp: float, size=(64, 48), camera="front", encoding="png") -> 
     return P.encode_image(stamp, camera, (rng.random((size[1], size[0], 3)) * 255).astype(np.uint8), encoding)
 
 
+def _corrupt(payload: bytes) -> bytes:
+    head, _, body = payload.partition(b"\n")
+    return head + b"\n" + body[:40] + bytes(range(256)) * 4 + body[-12:]
+
+
 BAD_INPUTS = [
-    ("corrupt_png", "camera/front/image", lambda: _good_image(1.0)[:60] + b"\x00" * 200, "image_decode"),
+    ("corrupt_png", "camera/front/image", lambda: _corrupt(_good_image(1.0)), "image_decode"),
     ("truncated_jpeg", "camera/front/image", lambda: _good_image(1.0, encoding="jpeg")[:-400], "image_decode"),
     ("wrong_size", "camera/front/image", lambda: _good_image(1.0, size=(32, 24)), "image_size"),
     ("raw_short", "camera/front/image", lambda: P.pack({"type": "image", "stamp": 1.0, "camera": "front",
@@ -62,12 +67,13 @@ BAD_INPUTS = [
     ("encoding", "camera/front/image", lambda: P.pack({"type": "image", "stamp": 1.0, "camera": "front",
                                                        "encoding": "yuv422", "width": 64, "height": 48}, b"\x01"),
      "image_encoding"),
-    ("gps_nan", "gps", lambda: b'{"v":1,"type":"gps","stamp":1.0,"lat":NaN,"lon":11.0,"alt":0,"cov":[[1,0],[0,1]]}',
-     "nonfinite"),
-    ("gps_inf_cov", "gps", lambda: b'{"v":1,"type":"gps","stamp":1.0,"lat":48.0,"lon":11.0,"alt":0,'
+    ("gps_nan", "gps", lambda: b'{"schema":1,"type":"gps","stamp":1.0,"lat":NaN,"lon":11.0,"alt":0,'
+                               b'"cov":[[1,0],[0,1]]}', "nonfinite"),
+    ("gps_inf_cov", "gps", lambda: b'{"schema":1,"type":"gps","stamp":1.0,"lat":48.0,"lon":11.0,"alt":0,'
                                    b'"cov":[[Infinity,0],[0,1]]}', "nonfinite"),
     ("gps_range", "gps", lambda: P.encode_gps(1.0, 95.0, 11.0, 0.0, np.eye(2)), "gps_range"),
-    ("wrong_schema", "odom", lambda: json.dumps({"v": 99, "type": "odom", "stamp": 1.0}).encode(), "schema_version"),
+    ("wrong_schema", "odom", lambda: json.dumps({"schema": 99, "type": "odom", "stamp": 1.0}).encode(),
+     "schema_version"),
     ("oversized", "odom", lambda: P.encode_odom(1.0, 1.0, 0.0, 0.1, 0.1) + b" " * 5000, "oversized"),
     ("unknown_camera", "camera/rear/image", lambda: _good_image(1.0, camera="rear"), "unknown_camera"),
     ("not_json", "gps", lambda: b"\xff\xfe garbage", "malformed"),
@@ -118,7 +124,7 @@ def test_map_coverage_error_is_clear(endpoint, client, drive1, make_conf, runnin
     assert _status(client)["health"] == "ok"
 
 
-def test_overload_drops_frames_and_stays_current(endpoint, client, drive1, make_conf, running):
+def test_overload_drops_frames_and_stays_current(endpoint, client, drive1, make_conf, running, wait_until):
     """Frames at ~2x the processing rate: drops are counted, latency stays bounded, output stays current."""
     delay = 0.05
     running(make_conf(endpoint, drive1), localizer_factory=lambda n, s, c: OracleLocalizer(s.drive_dir,
@@ -127,9 +133,14 @@ def test_overload_drops_frames_and_stays_current(endpoint, client, drive1, make_
         stats = replay_drive(drive1, rate=4.0, session=client)  # 40 Hz frames vs ~20 Hz processing
         last = max(stats.publish_times)
         assert fused.wait_for(lambda ps: ps and ps[-1]["stamp"] >= last - 0.25, timeout=10)
+
+    def accounted() -> bool:
+        v = _status(client)["vehicles"]["car1"]
+        return v["counters"]["frames"] + v["dropped_frames"] == stats.frames
+
+    assert wait_until(accounted), "every frame is either processed or counted as dropped"
     v = _status(client)["vehicles"]["car1"]
     assert v["dropped_frames"] > 0
-    assert v["counters"]["frames"] + v["dropped_frames"] == stats.frames
     assert v["latency_ms"]["p95"] < 1e3 * (3 * delay + 0.1)
 
 
@@ -153,3 +164,47 @@ def test_vehicles_shard_across_instances(endpoint, client, drive1, make_conf, ru
     for inst, v in (("a", "car1"), ("b", "car2")):
         st = _status(client, f"pureacl/v1/_service/{inst}/status")
         assert st["vehicles"][v]["counters"]["frames"] == 40
+
+
+def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, running):
+    """rmw_zenoh-style inputs (CDR on ROS key expressions) drive the service; poses go out as ROS messages."""
+    import threading
+
+    from service import ros2
+    from service.drive import events
+
+    topics = {"images": {"front": "/car1/front/image_raw"}, "gps": "/car1/fix", "odom": "/car1/odom",
+              "pose": "/car1/pose"}
+    running(make_conf(endpoint, drive1, ros2={"enabled": True, "domain": 7, "topics": {"car1": topics}}))
+    got, done = [], threading.Event()
+
+    def on_pose(sample):
+        got.append((ros2.cdr_to_pose(sample.payload.to_bytes()), ros2.Attachment.decode(sample.attachment.to_bytes())))
+        done.set()
+
+    sub = client.declare_subscriber(ros2.topic_key(7, "/car1/pose", ros2.POSE_COV), on_pose)
+    try:
+        import cv2
+
+        for ev in events(drive1, max_frames=40):
+            d = ev.data
+            if ev.kind == "odom":
+                key = ros2.topic_key(7, topics["odom"], ros2.ODOMETRY)
+                buf = ros2.odometry_to_cdr(ev.stamp, "odom", "base_link", 0, 0, 0, d["v"], d["yaw_rate"],
+                                           d["var_v"], d["var_yaw_rate"])
+            elif ev.kind == "gps":
+                key = ros2.topic_key(7, topics["gps"], ros2.NAVSATFIX)
+                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
+                buf = ros2.navsatfix_to_cdr(ev.stamp, "gps", d["lat"], d["lon"], d["alt"], cov)
+            else:
+                key = ros2.topic_key(7, topics["images"]["front"], ros2.IMAGE)
+                rgb = cv2.cvtColor(cv2.imread(str(d["images"]["front"])), cv2.COLOR_BGR2RGB)
+                buf = ros2.image_to_cdr(ev.stamp, "front_optical", rgb)
+            client.put(key, buf, attachment=ros2.Attachment(1, 0, bytes(16)).encode())
+        assert done.wait(20), "no PoseWithCovarianceStamped from ROS 2 inputs"
+    finally:
+        sub.undeclare()
+    (stamp, frame, x, y, yaw, cov), att = got[-1]
+    assert frame == "map" and np.all(np.linalg.eigvalsh(cov) > 0) and att.sequence_number >= 1
+    st = _status(client)["vehicles"]["car1"]
+    assert st["counters"]["odom"] > 0 and st["counters"]["gps"] > 0 and st["counters"]["frames"] > 0

@@ -1,0 +1,81 @@
+"""Ship trained weights: a slim checkpoint in ``pureacl/weights/`` plus a JSON sidecar.
+
+    python -m pureacl.train.ship CHECKPOINT --rig front [--command "pureacl train ..."] [--note TEXT]
+
+The shipped file keeps the model config, weights (with the fitted ``cov_scale``) and the
+training/calibration record, and drops the optimizer and RNG state. The sidecar records the
+config, data, command, wall time, hardware and git state that produced it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from ..model import read_checkpoint
+from ..model.api import RIGS
+from ..paths import WEIGHTS_DIR
+
+MAX_BYTES = 25 * 1024 * 1024
+DROP_EXTRA = ("optimizer", "scheduler", "rng")
+
+
+def git_state(cwd: Path) -> dict[str, Any]:
+    """Commit and dirty flag of the working tree (read-only git)."""
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=20).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    return {"commit": git("rev-parse", "HEAD"), "dirty_files": len(git("status", "--porcelain").splitlines())}
+
+
+def hardware() -> dict[str, Any]:
+    return {"machine": platform.machine(), "processor": platform.processor(), "cpus": os.cpu_count(),
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+
+
+def ship(checkpoint: str | Path, rig: str, out_dir: str | Path = WEIGHTS_DIR, record: dict | None = None) -> Path:
+    """Write ``out_dir/pureacl_<rig>.pt`` (≤ 25 MB) and its ``.json`` sidecar; returns the .pt path."""
+    ckpt = read_checkpoint(checkpoint)
+    extra = {k: v for k, v in (ckpt.get("extra") or {}).items() if k not in DROP_EXTRA}
+    out = Path(out_dir) / RIGS[rig]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"version": ckpt["version"], "conf": ckpt["conf"], "state_dict": ckpt["state_dict"], "extra": extra},
+               out)
+    if out.stat().st_size > MAX_BYTES:
+        out.unlink()
+        raise ValueError(f"{out} would be {out.stat().st_size} bytes, over the 25 MB limit")
+    side = {"rig": rig, "source_checkpoint": str(checkpoint), "model_conf": ckpt["conf"],
+            "train_conf": extra.get("train_conf"), "steps": extra.get("step"),
+            "train_wall_s": extra.get("elapsed_s"), "cov_scale": float(ckpt["state_dict"]["cov_scale"]),
+            "calibration": extra.get("calibration"), "hardware": hardware(),
+            "git": git_state(Path(__file__).resolve().parents[2]), **(record or {})}
+    out.with_suffix(".json").write_text(json.dumps(side, indent=1, default=str))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description="copy a trained checkpoint into the shipped weights")
+    p.add_argument("checkpoint")
+    p.add_argument("--rig", required=True, choices=sorted(RIGS))
+    p.add_argument("--out-dir", default=str(WEIGHTS_DIR))
+    p.add_argument("--command", action="append", default=[], help="command(s) that produced it")
+    p.add_argument("--data", default=None, help="dataset description")
+    p.add_argument("--note", default=None)
+    a = p.parse_args(argv)
+    path = ship(a.checkpoint, a.rig, a.out_dir, {"commands": a.command, "data": a.data, "note": a.note})
+    print(f"shipped {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

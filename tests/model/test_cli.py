@@ -1,0 +1,35 @@
+"""`pureacl localize` on a one-frame KITTI-layout dataset written with the data package's writer."""
+
+import json
+
+import numpy as np
+import torch
+
+from pureacl.cli import main
+from pureacl.data.kitti import KittiLayoutWriter, write_split
+from pureacl.geometry import camera_extrinsics
+from pureacl.model import PureACL, save_checkpoint
+
+
+def test_localize_cli_writes_png_and_json(tmp_path, capsys):
+    W, H = 640, 192
+    K = [[320.0, 0, 319.5], [0, 320.0, 95.5], [0, 0, 1]]
+    rng = np.random.default_rng(0)
+    with KittiLayoutWriter(tmp_path / "kitti", "2011_09_26", "2011_09_26_drive_0001_sync", K, (W, H),
+                           camera_extrinsics(0.0, 1.65), 1.65) as w:
+        oxts = [49.0, 8.4, 110.0, 0, 0, 0.3] + [0.0] * 17 + [0.1, 0.1, 4, 10, 5, 5, 6]
+        w.add_frame(0, rng.integers(0, 255, (H, W, 3), dtype=np.uint8), oxts, 1.3e9,
+                    rng.integers(0, 255, (512, 512, 3), dtype=np.uint8))
+    write_split(tmp_path / "kitti", "test", ["2011_09_26/2011_09_26_drive_0001_sync/0000000000.png"])
+    model = PureACL({"backbone": {"encoder_channels": [8, 8, 16, 16]}})
+    ckpt = save_checkpoint(tmp_path / "m.pt", model, extra={"data": {"image_size": [320, 96]}})
+    out = tmp_path / "out"
+    rc = main(["localize", "--dataset", str(tmp_path / "kitti"), "--layout", "kitti", "--index", "0",
+               "--out", str(out), "--checkpoint", str(ckpt)])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "estimated" in text and "true" in text and "1-sigma" in text
+    png = out / "localize_kitti_000000.png"
+    assert png.exists() and png.stat().st_size > 10_000
+    summary = json.loads((out / "localize_kitti_000000.json").read_text())
+    assert torch.tensor(summary["cov_map"]).shape == (3, 3) and summary["quality"]["num_points"] > 0
