@@ -30,36 +30,51 @@ def _rss_mb() -> float:
     return pages * 4096 / 2**20
 
 
-def _timed_backend():
-    """Patch Backend.update to record its wall time (ms)."""
-    times: list[float] = []
+class _Times:
+    """Preallocated (wall, cpu) ms rows, so the benchmark's own bookkeeping does not grow the RSS."""
+
+    def __init__(self, n: int):
+        self.a, self.n = np.zeros((n, 2)), 0
+
+    def add(self, wall: float, cpu: float) -> None:
+        self.a[self.n] = wall, cpu
+        self.n += 1
+
+    def array(self) -> np.ndarray:
+        return self.a[: self.n]
+
+
+def _timed_backend(n: int):
+    """Patch Backend.update to record its wall and thread-CPU time (ms)."""
+    times = _Times(n)
     orig = Backend.update
 
     def update(self, *a, **k):
         t, c = time.perf_counter(), time.thread_time()
         orig(self, *a, **k)
-        times.append(((time.perf_counter() - t) * 1e3, (time.thread_time() - c) * 1e3))
+        times.add((time.perf_counter() - t) * 1e3, (time.thread_time() - c) * 1e3)
 
     Backend.update = update
     return times, lambda: setattr(Backend, "update", orig)
 
 
 def run_mode(drive, visual, conf: dict) -> dict:
-    upd, restore = _timed_backend()
-    calls, rss = [], []
+    events = _events(drive, visual, 0.3)
+    upd, restore = _timed_backend(len(events))
+    calls, rss = _Times(len(events)), []
     eng = FusionEngine(conf, drive.origin)
     try:
-        for ev in _events(drive, visual, 0.3):
+        for ev in events:
             t, cpu = time.perf_counter(), time.thread_time()
             _feed(eng, ev[3], ev[4])
             if ev[3] != "odom":
-                calls.append(((time.perf_counter() - t) * 1e3, (time.thread_time() - cpu) * 1e3))
+                calls.add((time.perf_counter() - t) * 1e3, (time.thread_time() - cpu) * 1e3)
             eng.decisions()                 # drained, as the service does
             if ev[3] == "frame" and ev[2] % 500 == 0:
                 rss.append(round(_rss_mb(), 1))
     finally:
         restore()
-    u, c = np.array(upd), np.array(calls)
+    u, c = upd.array(), calls.array()
     half = len(u) // 2
     pct = lambda a, q: round(float(np.percentile(a, q)), 3)  # noqa: E731
     return {"updates": len(u),
@@ -111,6 +126,10 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=10000)
     ap.add_argument("--lag", type=float, default=10.0)
     ap.add_argument("--modes", default="fixed_lag,full")
+    ap.add_argument("--relin-threshold", type=float, default=None)
+    ap.add_argument("--relin-skip", type=int, default=None)
+    ap.add_argument("--no-custom", action="store_true", help="skip the CustomFactor comparison")
+    ap.add_argument("--no-trajectory", action="store_true", help="keep_trajectory=False (no per-frame history)")
     ap.add_argument("--json", default=None)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -118,11 +137,17 @@ def main() -> None:
     visual = simulate_visual(drive, drift_conf["visual"])
     res = {"frames": len(drive.gt_stamp), "rate_hz": 10, "visual_per_frame": 1, "gps_hz": 5}
     for mode in a.modes.split(","):
-        conf = {"mode": mode, "lag_s": a.lag, "record": False, "store_graph": mode == "full"}
+        conf = {"mode": mode, "lag_s": a.lag, "record": False, "store_graph": mode == "full", "isam2": {},
+                "keep_trajectory": not a.no_trajectory}
+        if a.relin_threshold is not None:
+            conf["isam2"]["relinearize_threshold"] = a.relin_threshold
+        if a.relin_skip is not None:
+            conf["isam2"]["relinearize_skip"] = a.relin_skip
         res[mode] = run_mode(drive, visual, conf)
         print(mode, json.dumps(res[mode]), flush=True)
-    res["gps_factor_custom_vs_builtin"] = custom_vs_builtin()
-    print(json.dumps(res["gps_factor_custom_vs_builtin"]))
+    if not a.no_custom:
+        res["gps_factor_custom_vs_builtin"] = custom_vs_builtin()
+        print(json.dumps(res["gps_factor_custom_vs_builtin"]))
     if a.json:
         with open(a.json, "w") as f:
             json.dump(res, f, indent=1)

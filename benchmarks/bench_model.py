@@ -1,6 +1,6 @@
 """Per-frame CPU latency of the PureACL model at the default size, by stage.
 
-Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [--write]``.
+Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [--runs 3] [--write]``.
 ``--write`` replaces the "## Model" section of docs/BENCHMARKS.md with the results.
 """
 
@@ -129,6 +129,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=15)
+    ap.add_argument("--runs", type=int, default=3, help="repeat the whole benchmark, keep each row's best")
     ap.add_argument("--write", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -136,14 +137,19 @@ def main() -> None:
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
     lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
-             f"{args.threads} thread(s), best / median of {args.repeats} runs, milliseconds; "
+             f"{args.threads} thread(s), best / median of {args.repeats} repeats, best of {args.runs} runs, ms; "
              f"load average {load:.1f} at the start (other engineers' jobs share the 2 cores)",
              f"- parameters: {num_parameters(model):,} (default config, `pureacl/configs/model_cpu.yaml`)", ""]
     for name, (N, W, H) in RIGS.items():
-        res = bench_rig(model, make_inputs(N, W, H), args.repeats)
+        runs = [bench_rig(model, make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
+        res = {k: tuple(min(r[k][i] for r in runs) for i in range(3)) for k in runs[0]}
         lines += [f"| {name} | best wall ms | median wall ms | best CPU ms |", "| --- | --- | --- | --- |"]
         lines += [f"| {k} | {a:.1f} | {m:.1f} | {c:.1f} |" for k, (a, m, c) in res.items()]
         lines.append("")
+    x = torch.randn(256)
+    tiny = best_of(lambda: [x * x for _ in range(1000)], args.repeats)
+    lines.append(f"- contention gauge: one tiny tensor op (x * x, 256 floats) took {tiny[0]:.2f} us wall, "
+                 f"{tiny[2]:.2f} us CPU at best (about 1 us on an idle core)")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     lines.append(f"- peak RSS {rss / 1024:.0f} MiB (model + both rigs; {(rss - rss0) / 1024:.0f} MiB above "
                  "the process after import and model build)")

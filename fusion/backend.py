@@ -20,6 +20,7 @@ def make_isam2_params(conf: dict, factorization: str | None = None) -> gtsam.ISA
     p.setRelinearizeThreshold(conf["relinearize_threshold"])
     p.relinearizeSkip = conf["relinearize_skip"]
     p.setFactorization(factorization or conf["factorization"])
+    p.findUnusedFactorSlots = conf["find_unused_factor_slots"]   # reuse slots of marginalised factors
     return p
 
 

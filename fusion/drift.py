@@ -165,7 +165,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
 
 
 def _engine_conf(conf: dict) -> dict:
-    return merge_strict(default_conf, conf["engine"])
+    return merge_strict(default_conf, {"record": True, **conf["engine"]})   # the log feeds the offline smoother
 
 
 def _online(drive: Drive, visual, conf: dict):

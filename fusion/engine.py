@@ -41,15 +41,16 @@ from .backend import Backend
 __all__ = ["FusionEngine", "GateResult", "default_conf"]
 
 default_conf: dict = {
-    "mode": "full",                     # "full" (iSAM2 over the whole drive) or "fixed_lag"
-    "lag_s": 10.0,                      # fixed-lag window, seconds
-    "record": True,                     # keep the measurement log in memory (to_log / write_log)
+    "mode": "fixed_lag",                # "fixed_lag" (bounded cost, hours-long drives) or "full" (iSAM2 over all)
+    "lag_s": 10.0,                      # fixed-lag window, seconds (delayed results older than this: too_late)
+    "record": False,                    # keep the measurement log in memory (to_log / write_log)
     "store_graph": True,                # keep every factor for smooth() (full mode)
     "odom_keep_s": 2.0,                 # odometry history kept behind the newest frame (predict)
     "keep_trajectory": True,            # fixed lag: keep final estimates of marginalised frames (24 B/frame)
     "max_pending_decisions": 10000,     # decisions() buffer (oldest dropped, counted, if never drained)
     "max_rejected": 100000,             # rejected measurements kept for rejected() / offline re-gating
-    "isam2": {"relinearize_threshold": 0.01, "relinearize_skip": 1, "factorization": "CHOLESKY"},
+    "isam2": {"relinearize_threshold": 0.05, "relinearize_skip": 10, "factorization": "CHOLESKY",
+              "find_unused_factor_slots": True},
     "odometry": {
         "var_scale": 1.0,               # multiplies the readings' own variances
         "rel_sigma_v": 0.015,           # slowly varying speed-scale error (fraction; set to the odometry's)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
@@ -73,6 +74,7 @@ class VehicleProcessor:
                  max_future_s: float = 60.0, visual_every: int = 1):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
         self.visual_every = max(1, int(visual_every))
+        self.last_localize_ms = 0.0
         self.n_frames = 0  # frames added to the engine (journaled ones included)
         self.clock = StreamClock(max_future_s)
         self.counters: Counter = Counter()
@@ -149,12 +151,16 @@ class VehicleProcessor:
         visual = None
         if pred is not None and self.n_frames % self.visual_every == 0:
             T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
+            t0 = time.perf_counter()
             visual = self.localizer.localize(images, T_init, stamp)  # BadInput("map_coverage") propagates
+            self.last_localize_ms = 1e3 * (time.perf_counter() - t0)
+        else:
+            self.last_localize_ms = 0.0
         key = self.engine.add_frame(stamp)
         recs = [{"type": "frame", "stamp": stamp, "key": key}]
         if visual is not None:
             recs.append({"type": "visual", "stamp": stamp, "key": key, "pose": visual.pose.tolist(),
-                         "cov_map": visual.cov_map.tolist(), "converged": visual.converged,
+                         "cov_map": visual.cov_map.tolist(), "converged": bool(visual.converged),
                          "quality": visual.quality})
         self.journal.append(self.name, *recs)
         self.clock.accept("frame", stamp)
@@ -168,8 +174,10 @@ class VehicleProcessor:
         self.counters["frames"] += 1
         self._count_decisions()
         fused = self._fused_output(key, stamp)
-        if fused is not None and self._claim(fused):
-            outs.append(fused)
+        if fused is not None:
+            fused.body["timing_ms"] = {"localize": self.last_localize_ms}
+            if self._claim(fused):
+                outs.append(fused)
         self._snapshot()
         return outs
 

@@ -99,7 +99,7 @@ class ModelLocalizer:
         pose = res.pose.data[0].detach().double().cpu().numpy()
         cov = res.cov_map[0].detach().double().cpu().numpy()
         q = {k: float(v[0]) for k, v in res.quality.items()}
-        converged = bool(q.pop("converged", 1.0)) and np.isfinite(pose).all() and np.isfinite(cov).all()
+        converged = bool(q.pop("converged", 1.0)) and bool(np.isfinite(pose).all() and np.isfinite(cov).all())
         pose[2] = math.remainder(pose[2], 2 * math.pi)
         return VisualEstimate(pose, 0.5 * (cov + cov.T), converged, q)
 

@@ -77,7 +77,7 @@ def replay_drive(dataset: str | Path, drive: str | None = None, rate: float = 1.
                  prefix: str = "pureacl/v1", vehicle: str = "car1", encoding: str = "jpeg",
                  lockstep: bool = False, max_frames: int | None = None, start_frame: int = 0,
                  stop_event: threading.Event | None = None, session: zenoh.Session | None = None,
-                 lockstep_timeout: float = 60.0) -> ReplayStats:
+                 lockstep_timeout: float = 60.0, stamp_offset: float = 0.0) -> ReplayStats:
     """Publish a drive's odometry, GPS and images in stamp order.
 
     Args:
@@ -87,8 +87,11 @@ def replay_drive(dataset: str | Path, drive: str | None = None, rate: float = 1.
             (deterministic runs for tests and accuracy comparisons).
         max_frames, start_frame: publish frames ``[start_frame, max_frames)`` (and the odometry/GPS between).
         session / session_conf: an open session to use, or the ``zenoh`` section to open one.
+        stamp_offset: added to every stamp (loop a drive with increasing stamps).
     """
     evs = events(find_drive(dataset, drive), max_frames)
+    for ev in evs:
+        ev.stamp += stamp_offset
     frame_idx = [i for i, e in enumerate(evs) if e.kind == "frame"]
     if start_frame > 0:
         first = frame_idx[start_frame - 1] + 1 if start_frame <= len(frame_idx) else len(evs)

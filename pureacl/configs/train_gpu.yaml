@@ -4,6 +4,7 @@
 data:
   layout: kitti
   root: data/sim_front
+  extra_roots: []
   train_split: train
   val_split: val
   conf:

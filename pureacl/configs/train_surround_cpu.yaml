@@ -3,6 +3,7 @@
 data:
   layout: ford
   root: data/sim_surround
+  extra_roots: []
   train_split: train
   val_split: val
   conf:

@@ -26,19 +26,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="model checkpoint (default: shipped weights for the layout's rig)")
     parser.add_argument("--split", default="test", help="KITTI split name or Ford log/split (default: test)")
     parser.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                        help="resize ground images (default: the checkpoint's data.image_size, else "
+                        help="resize ground images (default: the checkpoint's training data config, else "
                              "320x96 for kitti, 192x128 for ford)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial-pose offsets")
 
 
-def _image_size(args: argparse.Namespace) -> list[int]:
-    if args.image_size is not None:
-        return list(args.image_size)
+def _dataset_conf(args: argparse.Namespace, reader) -> dict:
+    """Reader config: the checkpoint's training data config (keys the reader knows), then the flags."""
+    conf: dict = {}
     if args.checkpoint is not None:
-        data = read_checkpoint(args.checkpoint).get("extra", {}).get("data", {})
-        if isinstance(data, dict) and data.get("image_size"):
-            return list(data["image_size"])
-    return DEFAULT_IMAGE_SIZE[args.layout]
+        extra = read_checkpoint(args.checkpoint).get("extra") or {}
+        data = (extra.get("train_conf") or {}).get("data") or extra.get("data") or {}
+        data = data.get("conf", data) if isinstance(data, dict) else {}
+        conf = {k: v for k, v in data.items() if k in reader.default_conf and k != "seed"}
+    if args.image_size is not None:
+        conf["image_size"] = list(args.image_size)
+    elif not conf.get("image_size"):
+        conf["image_size"] = DEFAULT_IMAGE_SIZE[args.layout]
+    conf["seed"] = args.seed
+    return conf
 
 
 def _fmt_pose(T) -> str:
@@ -49,8 +55,8 @@ def _fmt_pose(T) -> str:
 def run(args: argparse.Namespace) -> int:
     rig = "front" if args.layout == "kitti" else "surround"
     model = load_model(args.checkpoint, rig=rig)
-    conf = {"image_size": _image_size(args), "seed": args.seed}
-    ds = (KittiCrossView if args.layout == "kitti" else FordCrossView)(args.dataset, args.split, conf)
+    reader = KittiCrossView if args.layout == "kitti" else FordCrossView
+    ds = reader(args.dataset, args.split, _dataset_conf(args, reader))
     sample = ds[args.index]
     b = collate([sample])
     res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],

@@ -53,7 +53,8 @@ def fuse_levels(levels: list[LevelOutput], kp: Keypoints, cameras: Camera, T_cam
     p3D = kp.p3D_body.reshape(B, P, 3)
     valid = kp.valid.reshape(B, P)
     p2D, vis = project_into_cameras(p3D, cameras, T_cam2body)
-    own = (torch.arange(N)[:, None] == torch.arange(N).repeat_interleave(K)[None])  # [N, P]
+    cam_ids = torch.arange(N, device=p3D.device)
+    own = cam_ids[:, None] == cam_ids.repeat_interleave(K)[None]  # [N, P]: point p comes from camera n
     own_p2D = kp.p2D.reshape(B, 1, P, 2).expand(B, N, P, 2)
     p2D = torch.where(own[None, :, :, None], own_p2D, p2D)  # exact pixels in the source camera
     vis = vis | own[None]
@@ -77,7 +78,7 @@ def _fuse(s: torch.Tensor, vis: torch.Tensor, mode: str) -> GroundPoints:
     elif mode == "mean":
         m = vis.to(s.dtype).unsqueeze(-1)
         g = (s * m).sum(1) / m.sum(1).clamp(min=1)
-        cam = torch.full(g.shape[:2], -1, dtype=torch.long)
+        cam = torch.full(g.shape[:2], -1, dtype=torch.long, device=g.device)
     else:
         raise ValueError(f"unknown fusion mode {mode!r} (max, mean)")
     return GroundPoints(F.normalize(g[..., :D], dim=-1), g[..., D + 1], g[..., D + 2], cam)

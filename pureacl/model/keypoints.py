@@ -72,7 +72,7 @@ def candidate_mask(cameras: Camera, T_cam2body: Pose3, in_size: tuple[int, int],
                    max_distance: float) -> torch.Tensor:
     """``[M, h, w]`` pixels of a level below the principal-point row whose ray meets the ground."""
     h, w = level_size
-    p2D = to_level_pixels(pixel_grid(w, h, cameras.data.dtype), level_size, in_size)  # level -> input
+    p2D = to_level_pixels(pixel_grid(w, h, cameras.data.dtype, cameras.data.device), level_size, in_size)
     p2D = p2D.expand(cameras.data.shape[0], *p2D.shape)
     p3D, valid = lift_to_ground(cameras, T_cam2body, p2D)
     below = p2D[..., 1] > cameras.c[:, None, 1]
@@ -84,10 +84,10 @@ def _scores(C: torch.Tensor, mask: torch.Tensor, cells: int, mode: str, generato
     if mode == "vokd":
         s = C
     elif mode == "random":
-        s = torch.rand(C.shape, generator=generator, dtype=C.dtype)
+        s = torch.rand(C.shape, generator=generator, dtype=C.dtype, device=C.device)
     elif mode == "uniform":  # patch centres, patches ranked by a golden-ratio sequence
         h, w = C.shape[-2:]
-        v, u = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        v, u = torch.meshgrid(torch.arange(h, device=C.device), torch.arange(w, device=C.device), indexing="ij")
         pid = (v // cells) * math.ceil(w / cells) + u // cells
         centre = ((u % cells) - (cells - 1) / 2) ** 2 + ((v % cells) - (cells - 1) / 2) ** 2
         s = (torch.remainder(pid * GOLDEN, 1.0) * 1e3 - centre).to(C.dtype).expand_as(C)

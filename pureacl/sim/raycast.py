@@ -71,7 +71,7 @@ class GroundRenderer:
         self.cameras, self.T_cam2body = cameras, T_cam2body
         self.haze_m = haze_m
         self.max_range, self.chunk = float(max_range_m), int(chunk_rays)
-        self.sizes, self.rays_body, self.origins_body = [], [], []
+        self.sizes, self.rays_body, self.origins_body, self.axes_body, self.half_fov = [], [], [], [], []
         for cam, T in zip(cameras, T_cam2body):
             w, h = (int(v) for v in cam.size.tolist())
             vv, uu = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
@@ -81,32 +81,31 @@ class GroundRenderer:
             self.sizes.append((w, h))
             self.rays_body.append(rays.numpy())
             self.origins_body.append(T.t.to(torch.float64).numpy())
-        self._cache_key, self._cache = None, None
+            axis = T.R[:, 2].to(torch.float64).numpy()
+            self.axes_body.append(axis)
+            self.half_fov.append(float(np.arccos(np.clip((rays.numpy() @ axis).min(), -1, 1))))
 
     def render(self, scene: Scene, moving: P.Primitives, pose: tuple[float, float, float]) -> RenderOutput:
         """Render every camera at body pose ``(x, y, yaw)`` (``T_body2map``)."""
         x, y, yaw = pose
         c, s = np.cos(yaw), np.sin(yaw)
+        # body FRD -> map ENU: planar (x fwd, y left) rotated by yaw; z up = -z down
+        R = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+        static = _select(scene.static, _in_range(scene.static, np.array([x, y]), self.max_range))
+        prims = static + moving
         outs = []
-        static = self._static(scene)
-        for rays_b, o_b, (w, h) in zip(self.rays_body, self.origins_body, self.sizes):
-            # body FRD -> map ENU: planar (x fwd, y left) rotated by yaw; z up = -z down
-            R = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+        for rays_b, o_b, axis_b, fov, (w, h) in zip(self.rays_body, self.origins_body, self.axes_body,
+                                                     self.half_fov, self.sizes):
             O = np.array([x, y, 0.0]) + R @ o_b
             D = rays_b @ R.T
-            parts = [self._cast(scene, static, moving, O, D[i:i + self.chunk]) for i in range(0, len(D), self.chunk)]
+            visible = _select(prims, _in_view(prims, O, R @ axis_b, fov))
+            parts = [self._cast(scene, visible, O, D[i:i + self.chunk]) for i in range(0, len(D), self.chunk)]
             img, off, mov, gnd, dep = (np.concatenate(p) for p in zip(*parts))
             outs.append((img.reshape(h, w, 3), off.reshape(h, w), mov.reshape(h, w), gnd.reshape(h, w),
                          dep.reshape(h, w)))
         return RenderOutput(*(np.stack(p) for p in zip(*outs)))
 
-    def _static(self, scene: Scene):
-        if self._cache_key is not id(scene):
-            self._cache_key, self._cache = id(scene), _spheres(scene.static)
-        return self._cache
-
-    def _cast(self, scene: Scene, static_spheres, moving: P.Primitives, O: np.ndarray, D: np.ndarray):
-        prims = _near(scene.static, static_spheres, O, self.max_range) + moving
+    def _cast(self, scene: Scene, prims: P.Primitives, O: np.ndarray, D: np.ndarray):
         cen, rad = _spheres(prims)
         n = len(D)
         # ground plane
@@ -153,13 +152,28 @@ def _haze(col: np.ndarray, t: np.ndarray, light: np.ndarray, haze_m: float | Non
     return col * f + (1 - f) * SKY_HORIZON * light
 
 
-def _near(prims: P.Primitives, spheres, O: np.ndarray, max_range: float) -> P.Primitives:
-    cen, rad = spheres
-    near = np.linalg.norm(cen[:, :2] - O[:2], axis=1) - rad < max_range
+def _in_range(prims: P.Primitives, xy: np.ndarray, max_range: float) -> np.ndarray:
+    """[K] whether a primitive's bounding sphere comes within ``max_range`` (horizontally) of ``xy``."""
+    cen, rad = _spheres(prims)
+    return np.linalg.norm(cen[:, :2] - xy, axis=1) - rad < max_range
+
+
+def _in_view(prims: P.Primitives, O: np.ndarray, axis: np.ndarray, half_fov: float) -> np.ndarray:
+    """[K] whether a primitive's bounding sphere may meet a ray within ``half_fov`` of ``axis`` from ``O``."""
+    cen, rad = _spheres(prims)
+    rel = cen - O
+    dist = np.linalg.norm(rel, axis=1)
+    ang = np.arccos(np.clip((rel @ axis) / np.maximum(dist, 1e-9), -1, 1))
+    ang_r = np.arcsin(np.clip(rad / np.maximum(dist, 1e-9), 0, 1))
+    return (dist <= rad) | (ang - ang_r < half_fov + 1e-3)
+
+
+def _select(prims: P.Primitives, keep: np.ndarray) -> P.Primitives:
+    """The primitives flagged in ``keep`` (boxes, then cylinders, then ellipsoids)."""
     nb, nc = len(prims.box), len(prims.cyl)
-    return (prims.select("box", np.nonzero(near[:nb])[0])
-            .select("cyl", np.nonzero(near[nb:nb + nc])[0])
-            .select("ell", np.nonzero(near[nb + nc:])[0]))
+    return (prims.select("box", np.nonzero(keep[:nb])[0])
+            .select("cyl", np.nonzero(keep[nb:nb + nc])[0])
+            .select("ell", np.nonzero(keep[nb + nc:])[0]))
 
 
 def _candidates_and_hits(prims: P.Primitives, cen, rad, O, D, scene: Scene) -> _Hits:

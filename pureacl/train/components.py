@@ -8,7 +8,7 @@ from typing import Any
 
 import torch
 import yaml
-from torch.utils.data import Dataset
+from torch.utils.data import ConcatDataset, Dataset
 
 from ..data import ford, kitti
 from ..data.sample import collate
@@ -22,16 +22,22 @@ def build_dataset(data_conf: Mapping[str, Any], split: str, overrides: Mapping[s
     """A cross-view dataset of the configured layout.
 
     Args:
-        data_conf: ``{"layout": kitti|ford, "root": DIR, "conf": {...dataset conf}, ...}``.
+        data_conf: ``{"layout": kitti|ford, "root": DIR, "extra_roots": [DIR...], "conf": {...dataset conf}}``;
+            the same split of every extra root is appended (``ConcatDataset``).
         split: split name (KITTI: ``ROOT/<split>_files.txt``; Ford: a key of ``conf.splits`` or a log id).
         overrides: extra dataset-conf entries (e.g. offset ranges of a study), merged over ``data_conf.conf``.
     """
     conf = {**dict(data_conf.get("conf") or {}), **dict(overrides or {})}
-    layout = data_conf["layout"]
+    roots = [data_conf["root"], *(data_conf.get("extra_roots") or [])]
+    parts = [_one_dataset(data_conf["layout"], r, split, conf) for r in roots]
+    return parts[0] if len(parts) == 1 else ConcatDataset(parts)
+
+
+def _one_dataset(layout: str, root: str | Path, split: str, conf: Mapping[str, Any]) -> Dataset:
     if layout == "kitti":
-        return kitti.KittiCrossView(data_conf["root"], split, conf)
+        return kitti.KittiCrossView(root, split, dict(conf))
     if layout == "ford":
-        return ford.FordCrossView(data_conf["root"], ford_logs(data_conf["root"], split), conf)
+        return ford.FordCrossView(root, ford_logs(root, split), dict(conf))
     raise ValueError(f"unknown layout {layout!r}; choose from {LAYOUTS}")
 
 
@@ -52,6 +58,8 @@ def reseed_dataset(dataset: Dataset, seed: int) -> None:
 
     The loaders draw offsets from ``conf["seed"]`` and the index; frozen split offsets win.
     """
+    for part in getattr(dataset, "datasets", ()):  # ConcatDataset
+        reseed_dataset(part, seed)
     conf = getattr(dataset, "conf", None)
     if isinstance(conf, dict) and "seed" in conf:
         conf["seed"] = int(seed)

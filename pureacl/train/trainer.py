@@ -33,6 +33,7 @@ DEFAULT_TRAIN_CONF: dict[str, Any] = {
     "data": {
         "layout": "kitti",          # kitti | ford
         "root": "data/sim_front",
+        "extra_roots": [],          # more roots of the same layout whose train split is appended
         "train_split": "train",
         "val_split": "val",
         "conf": {},                 # passed to the dataset (KittiCrossView / FordCrossView conf)

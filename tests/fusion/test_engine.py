@@ -22,7 +22,7 @@ def _visual(drive, **kw):
 
 
 def _run(drive, visual, conf=None, delay=0.0, events=None):
-    eng = FusionEngine(conf, drive.origin)
+    eng = FusionEngine(conf or {"mode": "full"}, drive.origin)
     for ev in events if events is not None else _events(drive, visual, delay):
         _feed(eng, ev[3], ev[4])
     return eng

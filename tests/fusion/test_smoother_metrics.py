@@ -23,7 +23,7 @@ def drive(tmp_path_factory):
 
 def _engine(drive, outliers=0.0):
     vis = simulate_visual(drive, {**drift_conf["visual"], "outlier_share": outliers})
-    eng = FusionEngine(None, drive.origin)
+    eng = FusionEngine({"mode": "full", "record": True}, drive.origin)
     for e in _events(drive, vis, 0.3):
         _feed(eng, e[3], e[4])
     return eng

@@ -61,7 +61,19 @@ def known_problem(T_gt: torch.Tensor, cam: OrthoCamera, wavelength: float, D: in
                         make_sat_level(feat, ones, ones, cam, grad_mode))
 
 
+def to_device(batch: dict, device) -> dict:
+    """The batch with every tensor and value type on ``device``."""
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, Pose3):
+            out[k] = Pose3(v.R.to(device), v.t.to(device))
+        else:
+            out[k] = v.to(device) if hasattr(v, "to") else v
+    return out
+
+
 class Builders:
+    to_device = staticmethod(to_device)
     rig = staticmethod(rig)
     make_batch = staticmethod(make_batch)
     field_maps = staticmethod(field_maps)

@@ -21,8 +21,10 @@ def test_localize_cli_writes_png_and_json(tmp_path, capsys):
         w.add_frame(0, rng.integers(0, 255, (H, W, 3), dtype=np.uint8), oxts, 1.3e9,
                     rng.integers(0, 255, (512, 512, 3), dtype=np.uint8))
     write_split(tmp_path / "kitti", "test", ["2011_09_26/2011_09_26_drive_0001_sync/0000000000.png"])
-    model = PureACL({"backbone": {"encoder_channels": [8, 8, 16, 16]}})
-    ckpt = save_checkpoint(tmp_path / "m.pt", model, extra={"data": {"image_size": [320, 96]}})
+    torch.manual_seed(0)  # an untrained model: one LM iteration per level keeps the estimate near the patch
+    model = PureACL({"backbone": {"encoder_channels": [8, 8, 16, 16]}, "optimizer": {"iterations": 1}})
+    data_conf = {"image_size": [320, 96], "sat_mpp": 0.32}
+    ckpt = save_checkpoint(tmp_path / "m.pt", model, extra={"train_conf": {"data": {"conf": data_conf}}})
     out = tmp_path / "out"
     rc = main(["localize", "--dataset", str(tmp_path / "kitti"), "--layout", "kitti", "--index", "0",
                "--out", str(out), "--checkpoint", str(ckpt)])
@@ -33,3 +35,4 @@ def test_localize_cli_writes_png_and_json(tmp_path, capsys):
     assert png.exists() and png.stat().st_size > 10_000
     summary = json.loads((out / "localize_kitti_000000.json").read_text())
     assert torch.tensor(summary["cov_map"]).shape == (3, 3) and summary["quality"]["num_points"] > 0
+    assert summary["quality"]["iterations"] <= 3 and summary["initial"][:2] == [0.0, 0.0]

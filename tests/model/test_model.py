@@ -107,9 +107,9 @@ def test_max_fusion_picks_the_camera_with_higher_weight(build):
     assert fused[0].camera[0, 0] == 0
 
 
-def test_gradients_reach_V_and_ground_O_not_satellite_O(build):
-    model = PureACL(SMALL).train()
-    b = build.make_batch(seed=2)
+def test_gradients_reach_V_and_ground_O_not_satellite_O(build, device):
+    model = PureACL(SMALL).train().to(device)
+    b = build.to_device(build.make_batch(seed=2), device)
     pred = model(b)
     tensors = [lv.V for lv in pred["ground_levels"] + pred["sat_levels"]] + \
               [lv.O for lv in pred["ground_levels"] + pred["sat_levels"]]
@@ -141,9 +141,9 @@ def test_loss_and_metrics_are_per_sample(build):
     assert torch.allclose(model.loss(pred, b)["reproj"], torch.zeros(2), atol=1e-6)
 
 
-def test_batch_equals_single_calls(build):
-    model = PureACL({**SMALL, "fusion": {"mode": "max"}}).double().eval()
-    b = build.make_batch(B=3, N=2, W=192, H=128, seed=5, dtype=torch.float64)
+def test_batch_equals_single_calls(build, device):
+    model = PureACL({**SMALL, "fusion": {"mode": "max"}}).double().eval().to(device)
+    b = build.to_device(build.make_batch(B=3, N=2, W=192, H=128, seed=5, dtype=torch.float64), device)
     res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
     for i in range(3):
         one = localize(model, b["images"][i], b["cameras"][i], Pose3(b["T_cam2body"].R[i], b["T_cam2body"].t[i]),
@@ -158,11 +158,11 @@ def test_batch_equals_single_calls(build):
     {"keypoints": {"mode": "random"}}, {"embedding": {"enabled": False}},
     {"optimizer": {"grad_mode": "bilinear", "robust": "huber", "learn_damping": False}},
 ])
-def test_ablation_switches_run(build, override):
+def test_ablation_switches_run(build, override, device):
     conf = {**SMALL, **override} if "keypoints" not in override else \
         {**SMALL, "keypoints": {**SMALL["keypoints"], **override["keypoints"]}}
-    model = PureACL(conf).train()
-    b = build.make_batch(N=2, W=192, H=128, seed=6)
+    model = PureACL(conf).train().to(device)
+    b = build.to_device(build.make_batch(N=2, W=192, H=128, seed=6), device)
     pred = model(b)
     loss = model.loss(pred, b)["total"]
     assert torch.isfinite(loss).all()

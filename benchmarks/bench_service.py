@@ -1,0 +1,287 @@
+"""Service benchmarks: end-to-end latency (1 and 4 cameras), sustained throughput, 2x overload.
+
+``.venv/bin/python -m benchmarks.bench_service [--frames 30] [--overload-s 120] [--write-docs]``
+
+The service runs as a child process (``pureacl serve``) connected to a zenoh-python router
+session on loopback; the benchmark process replays a simulator drive and receives the fused
+poses. Latency = fused pose received - first image of its set published (one monotonic clock).
+Inference time is measured in-process on the same frames (``ModelLocalizer.localize``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+import zenoh
+
+from pureacl.model.api import save_checkpoint
+from pureacl.model.pureacl import PureACL
+from pureacl.paths import data_dir, weights_dir
+from service.config import load_service_config
+from service.drive import events, find_drive
+from service.echo import PoseCollector, query_json
+from service.localizer import build_model_localizer
+from service.protocol import Limits, decode_image
+from service.replay import image_payload, replay_drive
+from service.vehicles import load_vehicle_setup
+from service.zconf import client_conf, make_zenoh_config
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
+
+
+def _port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _sim_drive() -> Path:
+    for name in ("sim_front", "sim"):
+        logs = data_dir() / name / "logs"
+        done = sorted(p.parent for p in logs.glob("*/DONE")) if logs.exists() else []
+        if done:
+            return done[0]
+    raise FileNotFoundError(f"no simulator drive under {data_dir()}: run `pureacl sim` first")
+
+
+def _checkpoint(rig: str, tmp: Path) -> tuple[Path, str]:
+    shipped = weights_dir() / f"pureacl_{rig}.pt"
+    if shipped.exists():
+        return shipped, f"shipped {shipped.name}"
+    torch.manual_seed(0)
+    return save_checkpoint(tmp / f"random_{rig}.pt", PureACL({})), "random init (no shipped weights yet)"
+
+
+def _four_camera_drive(front: Path, tmp: Path) -> Path:
+    """The front drive with a 4-camera rig (FL, RR, SL, SR) that reuses the front image for each
+    camera: same pixels per camera, 4x the model work; for timing only (geometry is not consistent)."""
+    from pureacl.geometry import camera_extrinsics
+    from pureacl.sim.rigs import FORD_MOUNTS
+
+    out = tmp / "logs" / "four_cam"
+    out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads((front / "meta.json").read_text())
+    names = list(FORD_MOUNTS)
+    intr = meta["cameras"]["intrinsics"][0]
+    meta["cameras"] = {"names": names, "size": meta["cameras"]["size"], "intrinsics": [intr] * 4,
+                       "extrinsics": [camera_extrinsics(y, h, x=x, y=yy, pitch_deg=p).matrix().double().tolist()
+                                      for y, h, x, yy, p in FORD_MOUNTS.values()]}
+    meta["tiles"]["folder"] = str((front.parent.parent / meta["tiles"]["folder"]).resolve())
+    (out / "meta.json").write_text(json.dumps(meta))
+    for f in ("gt.csv", "gps.csv", "odom.csv"):
+        (out / f).write_text((front / f).read_text())
+    with open(front / "frames.csv") as f:
+        rows = list(csv.DictReader(f))
+    root = front.parent.parent.resolve()
+    with open(out / "frames.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["stamp", "frame", *names])
+        for r in rows:
+            w.writerow([r["stamp"], r["frame"], *[str(root / r["front"])] * 4])
+    return out
+
+
+def _inference_ms(conf: dict, drive: Path, n: int = 5) -> float:
+    setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
+    loc = build_model_localizer(setup, conf)
+    ev = next(e for e in events(drive) if e.kind == "frame")
+    gt = np.loadtxt(drive / "gt.csv", delimiter=",", skiprows=1, max_rows=1)
+    limits = Limits(max_payload_bytes=1 << 24)
+    images = {c: decode_image(image_payload(ev.stamp, c, p, "jpeg"), limits).image
+              for c, p in ev.data["images"].items()}
+    times = []
+    for _ in range(n + 1):
+        t0 = time.perf_counter()
+        loc.localize(images, gt[2:5] + [1.0, -1.0, 0.02], ev.stamp)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(times[1:]))
+
+
+class ServiceProcess:
+    def __init__(self, conf_dict: dict, tmp: Path):
+        self.cfg = tmp / f"service_{time.monotonic_ns()}.yaml"
+        self.cfg.write_text(yaml.safe_dump(conf_dict))
+        env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "2")}
+        self.proc = subprocess.Popen([sys.executable, "-m", "pureacl.cli", "serve", "--config", str(self.cfg),
+                                      "--log-level", "ERROR"], env=env)
+
+    def rss_mb(self) -> float:
+        for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+        return float("nan")
+
+    def stop(self) -> None:
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+
+
+def _wait_alive(session: zenoh.Session, timeout: float = 120.0) -> None:
+    up = threading.Event()
+    sub = session.liveliness().declare_subscriber("pureacl/v1/car1/alive", lambda s: up.set(), history=True)
+    try:
+        if not up.wait(timeout):
+            raise TimeoutError("service did not come up")
+    finally:
+        sub.undeclare()
+
+
+def _latencies(fused: list[dict], publish_times: dict) -> np.ndarray:
+    return np.array([1e3 * (p["_received"] - publish_times[p["stamp"]]) for p in fused if p["stamp"] in publish_times])
+
+
+def _status(session) -> dict:
+    return query_json(session, "pureacl/v1/car1/status", "status", timeout=10)["vehicles"]["car1"]
+
+
+def bench_latency(session, endpoint, drive, ckpt, tmp, frames) -> dict:
+    conf = {"zenoh": client_conf([endpoint], mode="peer", multicast_scouting=False),
+            "vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
+            "localizer": {"checkpoint": str(ckpt), "threads": 2}, "journal": {"path": ":memory:"},
+            "sync": {"odom_wait_s": 0.0}}
+    infer = _inference_ms(load_service_config(update=conf), drive)
+    svc = ServiceProcess(conf, tmp)
+    try:
+        _wait_alive(session)
+        with PoseCollector(session, vehicle="car1") as col:
+            st = replay_drive(drive, rate=0, session=session, lockstep=True, max_frames=frames, lockstep_timeout=300)
+            col.wait(1, 10)
+        status = _status(session)
+        with_model = [p for p in col.poses if p.get("timing_ms", {}).get("localize", 0) > 0]
+        lat = _latencies(with_model, st.publish_times)
+        loc = np.array([p["timing_ms"]["localize"] for p in with_model if p["stamp"] in st.publish_times])
+    finally:
+        svc.stop()
+    over = lat - loc
+    return {"inference_ms": infer, "localize_median_ms": float(np.median(loc)), "median_ms": float(np.median(lat)),
+            "p95_ms": float(np.percentile(lat, 95)), "overhead_median_ms": float(np.median(over)),
+            "overhead_p95_ms": float(np.percentile(over, 95)), "n": int(lat.size),
+            "compute_p95_ms": status["compute_ms"]["p95"], "frames": st.frames}
+
+
+def bench_overload(session, endpoint, drive, ckpt, tmp, seconds: float, period_ms: float) -> dict:
+    """Frames at twice the sustainable rate for ``seconds`` (the drive looped with shifted stamps)."""
+    conf = {"zenoh": client_conf([endpoint], mode="peer", multicast_scouting=False),
+            "vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
+            "localizer": {"checkpoint": str(ckpt), "threads": 2}, "journal": {"path": str(tmp / "ov.sqlite")},
+            "sync": {"odom_wait_s": 0.0}}
+    meta = json.loads((drive / "meta.json").read_text())
+    n_frames = sum(1 for _ in open(drive / "frames.csv")) - 1
+    duration = n_frames / meta["rate_hz"]
+    rate = (1e3 / meta["rate_hz"]) / (period_ms / 2)  # drive seconds per wall second: 2x the processing rate
+    svc = ServiceProcess(conf, tmp)
+    rss, published, lat = [], 0, []
+    try:
+        _wait_alive(session)
+        t0 = time.monotonic()
+        loop = 0
+        with PoseCollector(session, vehicle="car1") as col:
+            while time.monotonic() - t0 < seconds:
+                st = replay_drive(drive, rate=rate, session=session, stamp_offset=loop * (duration + 5.0))
+                published += st.frames
+                lat += list(_latencies(col.poses, st.publish_times))
+                rss.append((time.monotonic() - t0, svc.rss_mb()))
+                loop += 1
+            wall = time.monotonic() - t0
+        status = _status(session)
+    finally:
+        svc.stop()
+    lat = np.asarray(lat)
+    processed = status["counters"]["frames"]
+    return {"seconds": wall, "published": published, "processed": processed, "dropped": status["dropped_frames"],
+            "throughput_hz": processed / wall, "input_hz": published / wall, "lat_median_ms": float(np.median(lat)),
+            "lat_p95_ms": float(np.percentile(lat, 95)), "lat_max_ms": float(lat.max()),
+            "rss_mb": [round(r, 1) for _, r in rss], "loops": loop}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=40, help="frames per latency run")
+    ap.add_argument("--overload-s", type=float, default=120.0)
+    ap.add_argument("--write-docs", action="store_true")
+    args = ap.parse_args(argv)
+    front = find_drive(_sim_drive())
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        endpoint = f"tcp/127.0.0.1:{_port()}"
+        router = zenoh.open(make_zenoh_config(client_conf(listen=[endpoint], mode="router", multicast_scouting=False)))
+        session = zenoh.open(make_zenoh_config(client_conf([endpoint], mode="client", multicast_scouting=False)))
+        try:
+            ck1, src1 = _checkpoint("front", tmp)
+            ck4, src4 = _checkpoint("surround", tmp)
+            one = bench_latency(session, endpoint, front, ck1, tmp, args.frames)
+            print("1 camera", one, flush=True)
+            four = bench_latency(session, endpoint, _four_camera_drive(front, tmp), ck4, tmp, args.frames)
+            print("4 cameras", four, flush=True)
+            ov = bench_overload(session, endpoint, front, ck1, tmp, args.overload_s, one["p95_ms"])
+            print("overload", ov, flush=True)
+        finally:
+            session.close()
+            router.close()
+    if args.write_docs:
+        _write_docs(front, one, four, ov, src1, src4, args)
+    return 0
+
+
+def _write_docs(drive, one, four, ov, src1, src4, args) -> None:
+    size = json.loads((drive / "meta.json").read_text())["cameras"]["size"]
+    rows = [("1 camera", one, src1), ("4 cameras", four, src4)]
+    lines = [
+        "## Service (`benchmarks/bench_service.py`)", "",
+        f"`OMP_NUM_THREADS=2 .venv/bin/python -m benchmarks.bench_service --frames {args.frames} "
+        f"--overload-s {int(args.overload_s)} --write-docs` on the shared 2-core CPU machine (other engineers' jobs",
+        "were running: figures are upper bounds). The service is a child process (`pureacl serve`) on a",
+        "zenoh-python router session over loopback TCP; the benchmark replays the simulator drive",
+        f"`{drive.name}` ({size[0]}x{size[1]} px per camera, 256 px satellite patch at 0.32 m/px) and receives the",
+        "fused poses. Latency: first image of a set published -> its fused pose received (lockstep, no",
+        "queueing), frames after fusion start-up that ran PureACL. Inference: the time the service spent in",
+        "`ModelLocalizer.localize` (patch cut + PureACL) for that same frame (`pose_fused.timing_ms.localize`);",
+        "overhead = latency - inference, per frame (the target is overhead <= 30 ms). The standalone column is",
+        "`localize` timed in the benchmark process before the service starts (median of 5, CPU contention",
+        "makes it noisy). The 4-camera rig reuses the front image for FL/RR/SL/SR (4x the model work).", "",
+        "| rig | weights | standalone inference (ms) | in-service inference median (ms) | latency median / p95 (ms) "
+        "| overhead median / p95 (ms) | target (overhead <= 30 ms) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, r, src in rows:
+        ok = "met" if r["overhead_median_ms"] <= 30 else "missed"
+        lines.append(f"| {name} | {src} | {r['inference_ms']:.0f} | {r['localize_median_ms']:.0f} | "
+                     f"{r['median_ms']:.0f} / {r['p95_ms']:.0f} | {r['overhead_median_ms']:.1f} / "
+                     f"{r['overhead_p95_ms']:.1f} | {ok} (median, n = {r['n']}) |")
+    lines += [
+        "", f"Sustained throughput and 2x overload (1 camera, {ov['seconds']:.0f} s instead of 10 minutes: the "
+        "CPU is shared; the drive is looped with shifted stamps, so fusion sees a jump at each loop):", "",
+        "| input (frames/s) | processed (frames/s) | published | processed | dropped | latency median / p95 / max (ms) "
+        "| service RSS per loop (MB) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"| {ov['input_hz']:.2f} | {ov['throughput_hz']:.2f} | {ov['published']} | {ov['processed']} | "
+        f"{ov['dropped']} | {ov['lat_median_ms']:.0f} / {ov['lat_p95_ms']:.0f} / {ov['lat_max_ms']:.0f} | "
+        f"{', '.join(str(r) for r in ov['rss_mb'])} |", "",
+    ]
+    text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n\n"
+    start = text.find("## Service")
+    if start >= 0:
+        end = text.find("\n## ", start + 1)
+        text = text[:start] + text[end + 1:] if end >= 0 else text[:start]
+    DOCS.write_text(text.rstrip() + "\n\n" + "\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
