@@ -7,6 +7,7 @@ Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
 import resource
@@ -16,11 +17,22 @@ from collections.abc import Callable
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 
-from pureacl.geometry import Camera, OrthoCamera, Pose2, Pose3, camera_extrinsics
+from pureacl.geometry import (
+    Camera,
+    OrthoCamera,
+    Pose2,
+    Pose3,
+    camera_extrinsics,
+    lift_to_ground,
+    project_ground_to_sat,
+)
 from pureacl.model import PureACL, localize
 from pureacl.model.backbone import num_parameters
+from pureacl.model.embedding import pixel_grid
 from pureacl.model.fusion import fuse_levels
+from pureacl.model.keypoints import sample_maps
 from pureacl.model.optimizer import LevelProblem, make_sat_level, optimize_level
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
@@ -40,6 +52,7 @@ Where the time goes
   ran (load average above). CPU time also inflates under contention (shared cores and caches);
   an earlier, quieter run (load 0.6) of the whole 1-camera frame took 85-90 ms wall.
 """
+LOCALIZE_KEYS = ("images", "cameras", "T_cam2body", "sat_image", "sat_camera", "T_init")
 RIGS = {"front (1 x 320x96)": (1, 320, 96), "surround (4 x 192x128)": (4, 192, 128)}
 
 
@@ -114,6 +127,64 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
     return out
 
 
+def ipm_batch(B: int, g: torch.Generator, W: int = 320, H: int = 96, S: int = 256) -> dict:
+    """Front-camera samples whose ground image is the satellite texture seen from the true pose.
+
+    The satellite patch is a random smooth texture centred on the initial pose (0, 0, 0); the
+    ground image samples it at each ground pixel's true map position (sky colour above the
+    horizon and beyond 60 m). The true pose is uniform in +-3 m, +-8 deg.
+    """
+    cam = Camera.from_K([[0.5 * W, 0, W / 2 - 0.5], [0, 0.5 * W, H / 2 - 0.5], [0, 0, 1]], W, H)
+    Tc = camera_extrinsics(0.0, 1.65)
+    sat_cam = OrthoCamera.centred(S, S, 0.32, 0.0, 0.0)
+    p3D, ok = lift_to_ground(cam, Tc, pixel_grid(W, H))
+    ok = ok & (p3D[:, :2].norm(dim=-1) < 60)
+    coarse = F.interpolate(torch.rand(B, 3, S // 8, S // 8, generator=g), size=(S, S), mode="bicubic")
+    fine = F.interpolate(torch.rand(B, 3, S // 2, S // 2, generator=g), size=(S, S), mode="bilinear")
+    sat = ((coarse + 0.3 * fine) / 1.3).clamp(0, 1)
+    T_gt = torch.cat([torch.rand(B, 2, generator=g) * 6 - 3,
+                      (torch.rand(B, 1, generator=g) * 2 - 1) * math.radians(8)], -1)
+    uv = project_ground_to_sat(Pose2(T_gt), p3D.expand(B, -1, 3), OrthoCamera(sat_cam.data.expand(B, 7)))
+    col = torch.where(ok[None, :, None], sample_maps(sat, uv), torch.tensor([0.6, 0.7, 0.9]))
+    return {"images": col.transpose(1, 2).reshape(B, 1, 3, H, W), "cameras": Camera(cam.data.expand(B, 1, 6)),
+            "T_cam2body": Pose3(Tc.R.expand(B, 1, 3, 3), Tc.t.expand(B, 1, 3)), "sat_image": sat,
+            "sat_camera": OrthoCamera(sat_cam.data.expand(B, 7)), "T_init": Pose2(torch.zeros(B, 3)),
+            "T_gt": Pose2(T_gt)}
+
+
+def learning_check(steps: int) -> str:
+    """Train a fresh default model for ``steps`` Adam steps (batch 2) on :func:`ipm_batch` data."""
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    val = ipm_batch(16, g)
+    model = PureACL()
+
+    def median_errors() -> tuple[float, float, float]:
+        m = model.metrics({"pose": localize(model, *(val[k] for k in LOCALIZE_KEYS)).pose, "T_init": val["T_init"]},
+                          val)
+        return float(m["t_m"].median()), float(m["yaw_deg"].median()), float((m["t_m"] < 1).float().mean())
+
+    before = median_errors()
+    opt = torch.optim.Adam(model.parameters(), 1e-3)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        model.train()
+        b = ipm_batch(2, g)
+        loss = model.loss(model(b), b)["total"].mean()
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+    wall = time.perf_counter() - t0
+    after = median_errors()
+    init = float(val["T_gt"].t.norm(dim=-1).median())
+    return (f"- learning check (`--learn-steps {steps}`): a fresh default model trained {steps} steps (batch 2, "
+            f"{wall / max(steps, 1):.2f} s/step) on satellite-textured ground images (true pose +-3 m, +-8 deg; "
+            f"initial median error {init:.2f} m). On 16 held-out samples, median error {before[0]:.2f} m / "
+            f"{before[1]:.2f} deg before and {after[0]:.2f} m / {after[1]:.2f} deg after; "
+            f"{100 * after[2]:.0f}% within 1 m (before {100 * before[2]:.0f}%).")
+
+
 def write_section(text: str) -> None:
     doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
     start = doc.find("\n## Model\n")
@@ -130,6 +201,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--runs", type=int, default=3, help="repeat the whole benchmark, keep each row's best")
+    ap.add_argument("--learn-steps", type=int, default=0, help="also run the learning check (0: skip)")
     ap.add_argument("--write", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
@@ -151,6 +223,8 @@ def main() -> None:
     lines.append(f"- contention gauge: one tiny tensor op (x * x, 256 floats) took {tiny[0]:.2f} us wall, "
                  f"{tiny[2]:.2f} us CPU at best (about 1 us on an idle core)")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    if args.learn_steps:
+        lines.append(learning_check(args.learn_steps))
     lines.append(f"- peak RSS {rss / 1024:.0f} MiB (model + both rigs; {(rss - rss0) / 1024:.0f} MiB above "
                  "the process after import and model build)")
     text = "\n".join(lines + ["", NOTES])

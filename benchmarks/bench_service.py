@@ -5,7 +5,7 @@
 The service runs as a child process (``pureacl serve``) connected to a zenoh-python router
 session on loopback; the benchmark process replays a simulator drive and receives the fused
 poses. Latency = fused pose received - first image of its set published (one monotonic clock).
-Inference time is measured in-process on the same frames (``ModelLocalizer.localize``).
+Inference time per frame is reported by the service itself (``pose_fused.timing_ms.localize``).
 """
 
 from __future__ import annotations
@@ -31,13 +31,9 @@ import zenoh
 from pureacl.model.api import save_checkpoint
 from pureacl.model.pureacl import PureACL
 from pureacl.paths import data_dir, weights_dir
-from service.config import load_service_config
-from service.drive import events, find_drive
+from service.drive import find_drive
 from service.echo import PoseCollector, query_json
-from service.localizer import build_model_localizer
-from service.protocol import Limits, decode_image
-from service.replay import image_payload, replay_drive
-from service.vehicles import load_vehicle_setup
+from service.replay import replay_drive
 from service.zconf import client_conf, make_zenoh_config
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
@@ -95,22 +91,6 @@ def _four_camera_drive(front: Path, tmp: Path) -> Path:
     return out
 
 
-def _inference_ms(conf: dict, drive: Path, n: int = 5) -> float:
-    setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
-    loc = build_model_localizer(setup, conf)
-    ev = next(e for e in events(drive) if e.kind == "frame")
-    gt = np.loadtxt(drive / "gt.csv", delimiter=",", skiprows=1, max_rows=1)
-    limits = Limits(max_payload_bytes=1 << 24)
-    images = {c: decode_image(image_payload(ev.stamp, c, p, "jpeg"), limits).image
-              for c, p in ev.data["images"].items()}
-    times = []
-    for _ in range(n + 1):
-        t0 = time.perf_counter()
-        loc.localize(images, gt[2:5] + [1.0, -1.0, 0.02], ev.stamp)
-        times.append(1e3 * (time.perf_counter() - t0))
-    return float(np.median(times[1:]))
-
-
 class ServiceProcess:
     def __init__(self, conf_dict: dict, tmp: Path):
         self.cfg = tmp / f"service_{time.monotonic_ns()}.yaml"
@@ -156,7 +136,6 @@ def bench_latency(session, endpoint, drive, ckpt, tmp, frames) -> dict:
             "vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
             "localizer": {"checkpoint": str(ckpt), "threads": 2}, "journal": {"path": ":memory:"},
             "sync": {"odom_wait_s": 0.0}}
-    infer = _inference_ms(load_service_config(update=conf), drive)
     svc = ServiceProcess(conf, tmp)
     try:
         _wait_alive(session)
@@ -170,7 +149,7 @@ def bench_latency(session, endpoint, drive, ckpt, tmp, frames) -> dict:
     finally:
         svc.stop()
     over = lat - loc
-    return {"inference_ms": infer, "localize_median_ms": float(np.median(loc)), "median_ms": float(np.median(lat)),
+    return {"localize_median_ms": float(np.median(loc)), "median_ms": float(np.median(lat)),
             "p95_ms": float(np.percentile(lat, 95)), "overhead_median_ms": float(np.median(over)),
             "overhead_p95_ms": float(np.percentile(over, 95)), "n": int(lat.size),
             "compute_p95_ms": status["compute_ms"]["p95"], "frames": st.frames}
@@ -230,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             print("1 camera", one, flush=True)
             four = bench_latency(session, endpoint, _four_camera_drive(front, tmp), ck4, tmp, args.frames)
             print("4 cameras", four, flush=True)
-            ov = bench_overload(session, endpoint, front, ck1, tmp, args.overload_s, one["p95_ms"])
+            ov = bench_overload(session, endpoint, front, ck1, tmp, args.overload_s, one["median_ms"])
             print("overload", ov, flush=True)
         finally:
             session.close()
@@ -253,21 +232,21 @@ def _write_docs(drive, one, four, ov, src1, src4, args) -> None:
         "fused poses. Latency: first image of a set published -> its fused pose received (lockstep, no",
         "queueing), frames after fusion start-up that ran PureACL. Inference: the time the service spent in",
         "`ModelLocalizer.localize` (patch cut + PureACL) for that same frame (`pose_fused.timing_ms.localize`);",
-        "overhead = latency - inference, per frame (the target is overhead <= 30 ms). The standalone column is",
-        "`localize` timed in the benchmark process before the service starts (median of 5, CPU contention",
-        "makes it noisy). The 4-camera rig reuses the front image for FL/RR/SL/SR (4x the model work).", "",
-        "| rig | weights | standalone inference (ms) | in-service inference median (ms) | latency median / p95 (ms) "
+        "overhead = latency - inference, per frame (the target is overhead <= 30 ms). The 4-camera rig reuses",
+        "the front image for FL/RR/SL/SR (4x the model work).", "",
+        "| rig | weights | inference median (ms) | latency median / p95 (ms) "
         "| overhead median / p95 (ms) | target (overhead <= 30 ms) |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for name, r, src in rows:
         ok = "met" if r["overhead_median_ms"] <= 30 else "missed"
-        lines.append(f"| {name} | {src} | {r['inference_ms']:.0f} | {r['localize_median_ms']:.0f} | "
+        lines.append(f"| {name} | {src} | {r['localize_median_ms']:.0f} | "
                      f"{r['median_ms']:.0f} / {r['p95_ms']:.0f} | {r['overhead_median_ms']:.1f} / "
                      f"{r['overhead_p95_ms']:.1f} | {ok} (median, n = {r['n']}) |")
     lines += [
-        "", f"Sustained throughput and 2x overload (1 camera, {ov['seconds']:.0f} s instead of 10 minutes: the "
-        "CPU is shared; the drive is looped with shifted stamps, so fusion sees a jump at each loop):", "",
+        "", f"Sustained throughput and overload (1 camera; input at twice the rate implied by the median latency "
+        f"above; {ov['seconds']:.0f} s instead of 10 minutes because the CPU is shared; the drive is looped with "
+        "shifted stamps, so fusion sees a position jump at each loop):", "",
         "| input (frames/s) | processed (frames/s) | published | processed | dropped | latency median / p95 / max (ms) "
         "| service RSS per loop (MB) |",
         "| --- | --- | --- | --- | --- | --- | --- |",

@@ -67,7 +67,9 @@ default_conf: dict = {
             "max_dt": 0.1},
     "startup": {"min_span_m": 15.0, "min_fixes": 5, "pos_sigma": 5.0, "yaw_sigma": 0.3,
                 "min_visual_support": 2, "visual_cov_scale": 4.0},
-    "kidnap": {"consecutive": 20, "min_time_s": 2.0},
+    # re-initialise after this many gate rejections in a row (PureACL; GPS alone needs a longer streak,
+    # since a GPS bias must not override good PureACL fixes; an accepted PureACL result resets both)
+    "kidnap": {"consecutive": 20, "min_time_s": 2.0, "consecutive_gps": 50, "min_time_gps_s": 10.0},
 }
 
 
@@ -124,7 +126,7 @@ class FusionEngine:
         self.initialized = False
         self.backend = Backend(self.conf)
         self._buffer: list[_Meas] = []
-        self._recent: list[_Meas] = []
+        self._recent: dict[str, list[_Meas]] = {"visual": [], "gps": []}   # current rejection streaks
         self._graph = gtsam.NonlinearFactorGraph()
         self._graph_kinds: list[str] = []
         self._last_key = start - 1           # last frame inside the solver
@@ -238,11 +240,13 @@ class FusionEngine:
         sub = self.conf[m.kind]
         if sub["gate"] and d2 > thr:
             self._rejected.append(m)
-            self._recent.append(m)
+            self._recent[m.kind].append(m)
             result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp)
             self._check_kidnap()
             return result
-        self._recent.clear()
+        self._recent[m.kind].clear()
+        if m.kind == "visual":          # the precise sensor vouches for the estimate
+            self._recent["gps"].clear()
         graph = gtsam.NonlinearFactorGraph()
         graph.add(self._factor(m))
         self._push(graph, [m.kind])
@@ -414,10 +418,13 @@ class FusionEngine:
 
     def _check_kidnap(self) -> None:
         kc = self.conf["kidnap"]
-        r = self._recent
-        if len(r) < kc["consecutive"] or r[-1].stamp - r[0].stamp < kc["min_time_s"]:
+        v, g = self._recent["visual"], self._recent["gps"]
+        by_visual = len(v) >= kc["consecutive"] and v[-1].stamp - v[0].stamp >= kc["min_time_s"]
+        by_gps = len(g) >= kc["consecutive_gps"] and g[-1].stamp - g[0].stamp >= kc["min_time_gps_s"]
+        if not (by_visual or by_gps):
             return
         self._counts["reinit"] += 1
+        r = v + g
         r = [m for m in r if all(k in self._between for k in range(m.key + 1, len(self.stamps)))]
         if not r:
             return

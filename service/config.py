@@ -9,6 +9,7 @@ from typing import Any
 
 import yaml
 
+from fusion.engine import default_conf as fusion_default_conf
 from pureacl.config import ConfigError, merge_strict, parse_overrides
 
 DEFAULT_CONFIG_PATH = Path(__file__).resolve().parent / "service.yaml"
@@ -38,7 +39,9 @@ default_conf: dict[str, Any] = {
         "every_n": 1,  # localize every n-th camera set; the others are fused from odometry and GPS
         "oracle": {"sigma_xy": 0.3, "sigma_yaw": 0.005, "delay_s": 0.0},
     },
-    "fusion": {},  # merged into fusion.default_conf
+    # fusion.engine.default_conf, with the settings of a long-running service: a fixed-lag window and no
+    # in-memory measurement log or factor store (the SQLite journal keeps the measurements)
+    "fusion": {**copy.deepcopy(fusion_default_conf), "mode": "fixed_lag", "record": False, "store_graph": False},
     "sync": {"camera_tolerance_s": 0.02, "odom_wait_s": 0.25, "ring_size": 2},
     "limits": {"max_payload_bytes": 8 << 20, "max_image_side": 4096, "max_future_s": 60.0},
     "journal": {"path": "service_journal.sqlite"},  # ":memory:" disables restart recovery

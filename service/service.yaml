@@ -23,7 +23,11 @@ localizer:
   sat_mpp: 0.32              # its resolution (m/px)
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
-fusion: {}
+fusion:                      # fusion.engine.default_conf keys; the service defaults to:
+  mode: fixed_lag            # bounded memory for a long-running service
+  lag_s: 10.0
+  record: false              # the SQLite journal keeps the measurements
+  store_graph: false
 sync:
   camera_tolerance_s: 0.02   # images within this of each other form one camera set
   odom_wait_s: 0.25          # wait this long for odometry to reach a frame's stamp

@@ -1,11 +1,12 @@
 # PureACL model, CPU default (same values as PureACL.default_conf; spelled out for reference).
-# ~0.26 M parameters; strides 8/4/2 at a 320x96 front image and a 256x256 satellite patch.
+# 0.26 M parameters (259,097); strides 8/4/2 at a 320x96 front image and a 256x256 satellite patch.
 backbone:
   encoder_channels: [16, 32, 64, 64]   # stages at strides 2, 4, 8, 16
   first_stride: 2
   output_strides: [8, 4, 2]            # coarse -> fine
-  feature_dims: [32, 32, 16]
-  norm: batch
+  feature_dims: [16, 16, 16]          # each LM iteration samples 3*D+1 channels: D drives the LM cost
+  norm: group     # GroupNorm: no running statistics. BatchNorm's running stats would mix the
+                  # satellite and ground passes of the shared network and break eval mode.
 embedding: {enabled: true, max_distance: 200.0, sat_height: -1.0, no_ground_value: 0.0}
 confidence: {mode: dual}
 keypoints: {mode: vokd, num_per_camera: 256, patch_size: 8, max_distance: 100.0}

@@ -6,6 +6,6 @@ backbone:
   first_stride: 1
   output_strides: [16, 4, 1]
   feature_dims: [128, 128, 32]
-  norm: batch
+  norm: group
 keypoints: {num_per_camera: 256, patch_size: 8}
 optimizer: {iterations: 20, train_iterations: 20}

@@ -49,7 +49,9 @@ class UNet(nn.Module):
         output_strides: strides of the output levels, coarse to fine (each a stage stride).
         feature_dims: feature channels per output level.
         num_confidences: 2 (V and O) or 1 (single-confidence ablation: O is constant 1).
-        norm: ``batch``, ``group`` or ``none``.
+        norm: ``group`` (default of the model), ``batch`` or ``none``. With shared weights,
+            BatchNorm's running statistics average the satellite and ground passes, which differ
+            from either pass's batch statistics, so eval mode drifts from training.
     """
 
     def __init__(self, in_channels: int, encoder_channels: list[int], first_stride: int,

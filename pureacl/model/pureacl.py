@@ -41,7 +41,7 @@ class PureACL(nn.Module):
 
     default_conf: dict[str, Any] = {
         "backbone": {"encoder_channels": [16, 32, 64, 64], "first_stride": 2, "output_strides": [8, 4, 2],
-                     "feature_dims": [32, 32, 16], "norm": "batch"},
+                     "feature_dims": [16, 16, 16], "norm": "group"},
         "embedding": {"enabled": True, "max_distance": 200.0, "sat_height": -1.0, "no_ground_value": 0.0},
         "confidence": {"mode": "dual"},  # dual (V and O) | single (ablation: one map, O = 1)
         "keypoints": {"mode": "vokd", "num_per_camera": 256, "patch_size": 8, "max_distance": 100.0},

@@ -208,3 +208,39 @@ def test_qr_rebuild_keeps_the_estimate(drive, mode):
     assert np.allclose(after[1], before[1], rtol=0.05, atol=1e-6)
     m = vis[k]
     assert eng.add_visual(k, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True).accepted
+
+
+def test_gps_jump_needs_a_long_streak_then_reinitialises(drive):
+    """A GPS-only vehicle teleported by 60 m: short GPS disagreement is rejected, a 10 s streak re-initialises."""
+    gps = drive.gps.copy()
+    jump = drive.gt_stamp[120]
+    lat, lon, _ = drive.origin.from_enu(*drive.origin.to_enu(gps[:, 1], gps[:, 2])[:, :2].T + np.array([[60.0], [0.0]]))
+    moved = gps[:, 0] >= jump
+    gps[moved, 1], gps[moved, 2] = lat[moved], lon[moved]
+    eng = FusionEngine(None, drive.origin)
+    streak_reinit = None
+    for e in _events(drive, None, 0.0):
+        p = e[4]
+        if e[3] == "gps":
+            p = gps[e[2]]
+        _feed(eng, e[3], p)
+        if streak_reinit is None and eng.stats()["reinit"]:
+            streak_reinit = e[0] - jump
+    assert streak_reinit is not None and streak_reinit >= 10.0
+    k, _, pose, _ = eng.latest()
+    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
+
+
+def test_visual_by_image_stamp_attaches_to_its_frame(drive):
+    vis = _visual(drive)
+    eng = FusionEngine(None, drive.origin)
+    for e in _events(drive, vis[:50], 0.0):
+        _feed(eng, e[3], e[4])
+    for e in _events(drive, None, 0.0):
+        if e[3] != "gps" and drive.gt_stamp[50] <= e[0] <= drive.gt_stamp[80]:
+            _feed(eng, e[3], e[4])
+    m = vis[60]
+    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.001, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True)
+    assert r.accepted and r.key == 60          # a late result lands on its own frame, not the newest (80)
+    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.05, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True)
+    assert not r.accepted and r.reason == "unknown_frame"

@@ -206,3 +206,17 @@ def test_shipped_configs_build_and_run(build, name):
     b = build.make_batch(W=64, H=32, S=64, seed=9)
     res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
     assert torch.isfinite(res.pose.data).all()
+
+
+def test_backbone_has_no_train_eval_drift(build):
+    """Shared weights see two domains: the default norm must not keep running statistics."""
+    model = PureACL(SMALL)
+    b = build.make_batch(seed=10)
+    x = torch.cat([b["sat_image"], torch.zeros_like(b["sat_image"])], 1)
+    model.train()
+    model.backbone(torch.rand(2, 6, 64, 64))  # a training pass on other data
+    out_train = model.backbone(x)
+    model.eval()
+    out_eval = model.backbone(x)
+    for a, c in zip(out_train, out_eval):
+        assert torch.allclose(a.feat, c.feat, atol=1e-6)
