@@ -1,7 +1,7 @@
 """Per-frame CPU latency of the PureACL model at the default size, by stage.
 
 Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [--runs 3] [--write]``.
-``--write`` replaces the "## Model" section of docs/BENCHMARKS.md with the results.
+``--write`` replaces the "## Model ..." section of docs/BENCHMARKS.md with the results.
 """
 
 from __future__ import annotations
@@ -39,18 +39,21 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
 NOTES = """\
 Where the time goes
 - Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
-  patch); the satellite pass is the larger part for one camera. Its cost scales with
-  `backbone.encoder_channels` and the input sizes.
-- LM: each iteration is one `grid_sample` of the stacked satellite maps (features, their central
-  differences and the weight V*O, 3D+1 channels) at the P projected points, a per-point Gram
-  matrix of (r, dF/du, dF/dv) and one batched matmul that yields the reduced 3x3 H and g
-  (`ReducedSystem`), then `cholesky_ex` + `cholesky_solve`. About 40 small tensor operations, so
-  at these sizes an iteration is bound by PyTorch's per-operation overhead (a few microseconds
-  each) rather than by arithmetic, and it barely grows from 256 to 1024 points.
-- The LM rows run without early stopping (all 3 x 20 iterations); `localize` stops early.
-- Contention: the 2 cores were shared with the other engineers' simulators and tests while this
-  ran (load average above). CPU time also inflates under contention (shared cores and caches);
-  an earlier, quieter run (load 0.6) of the whole 1-camera frame took 85-90 ms wall.
+  patch). Its cost scales with `backbone.encoder_channels` and the input sizes.
+- LM (target 3 x 20 iterations <= 10 ms): one iteration is one `grid_sample` of the stacked
+  satellite maps (features, their central differences and the weight V*O: 3D+1 channels) at the
+  P projected points, a per-point Gram matrix of (r, dF/du, dF/dv), one batched matmul that yields
+  the reduced 3x3 H and g (`ReducedSystem`), then `cholesky_ex` + `cholesky_solve`: about 30
+  tensor operations. Instrumented under load (tiny-op gauge 1.8 us): 190 us per iteration in
+  `ReducedSystem` (the `grid_sample` about a third), 48 us in the damped solve, 50 us in the loop
+  bookkeeping. Cutting D from 32 to 16 at the coarse levels saved only ~10%, so the iteration is
+  bound by per-operation overhead, not arithmetic; it roughly doubles from 256 to 1024 points.
+  Under the contention of this run the target is missed by ~1.5x; at an idle core's ~1 us per
+  tensor operation it is about at the target (not measured: the cores were never idle).
+- The LM rows run all 3 x 20 iterations (no early stopping); `localize` stops early.
+- Contention: the 2 cores were shared with the other engineers' simulators, training and tests
+  (load average above); CPU time inflates too (shared cores and caches). The first, quiet run
+  (load 0.6, before the fast LM path) had the whole 1-camera frame at 85-90 ms wall.
 """
 LOCALIZE_KEYS = ("images", "cameras", "T_cam2body", "sat_image", "sat_camera", "T_init")
 RIGS = {"front (1 x 320x96)": (1, 320, 96), "surround (4 x 192x128)": (4, 192, 128)}
@@ -187,7 +190,7 @@ def learning_check(steps: int) -> str:
 
 def write_section(text: str) -> None:
     doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    start = doc.find("\n## Model\n")
+    start = doc.find("\n## Model ")
     if start < 0:
         doc = doc.rstrip("\n") + "\n\n" + text
     else:
@@ -230,7 +233,7 @@ def main() -> None:
     text = "\n".join(lines + ["", NOTES])
     print(text)
     if args.write:
-        write_section("## Model\n\n" + text + "\n")
+        write_section("## Model (`benchmarks/bench_model.py`)\n\n" + text + "\n")
 
 
 if __name__ == "__main__":

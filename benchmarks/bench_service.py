@@ -155,39 +155,83 @@ def bench_latency(session, endpoint, drive, ckpt, tmp, frames) -> dict:
             "compute_p95_ms": status["compute_ms"]["p95"], "frames": st.frames}
 
 
-def bench_overload(session, endpoint, drive, ckpt, tmp, seconds: float, period_ms: float) -> dict:
-    """Frames at twice the sustainable rate for ``seconds`` (the drive looped with shifted stamps)."""
+def _read(path: Path) -> tuple[list[str], list[dict]]:
+    with open(path) as f:
+        r = csv.DictReader(f)
+        return list(r.fieldnames), list(r)
+
+
+def _pingpong_drive(front: Path, tmp: Path, legs: int) -> Path:
+    """A long continuous drive: the drive forwards, then backwards (the car reversing along the same
+    path: time-reversed stamps, negated speed and yaw rate, frames in reverse order), and so on."""
+    out = tmp / "logs" / "pingpong"
+    out.mkdir(parents=True, exist_ok=True)
+    meta = json.loads((front / "meta.json").read_text())
+    meta["tiles"]["folder"] = str((front.parent.parent / meta["tiles"]["folder"]).resolve())
+    (out / "meta.json").write_text(json.dumps(meta))
+    root = front.parent.parent.resolve()
+    fcols, frames = _read(front / "frames.csv")
+    t0, t1 = float(frames[0]["stamp"]), float(frames[-1]["stamp"])
+    period = t1 - t0 + 1.0 / meta["rate_hz"]
+    for name in ("frames.csv", "gt.csv", "gps.csv", "odom.csv"):
+        cols, rows = _read(front / name)
+        rows = [r for r in rows if float(r["stamp"]) <= t1]
+        with open(out / name, "w", newline="") as f:
+            w = csv.DictWriter(f, cols)
+            w.writeheader()
+            k = 0
+            for leg in range(legs):
+                for r in (rows if leg % 2 == 0 else rows[::-1]):
+                    s = float(r["stamp"]) - t0
+                    r = dict(r, stamp=f"{t0 + leg * period + (s if leg % 2 == 0 else t1 - t0 - s):.9f}")
+                    if leg % 2 and name == "odom.csv":
+                        r["v"], r["yaw_rate"] = str(-float(r["v"])), str(-float(r["yaw_rate"]))
+                    if name == "frames.csv":
+                        r.update(frame=str(k), **{c: str(root / r[c]) for c in fcols[2:]})
+                        k += 1
+                    w.writerow(r)
+    return out
+
+
+def bench_overload(session, endpoint, front, ckpt, tmp, seconds: float, period_ms: float) -> dict:
+    """Frames at twice the sustainable rate for about ``seconds`` on a long continuous drive."""
+    meta = json.loads((front / "meta.json").read_text())
+    n_frames = sum(1 for _ in open(front / "frames.csv")) - 1
+    rate = (1e3 / meta["rate_hz"]) / (period_ms / 2)  # drive seconds per wall second: 2x the processing rate
+    input_hz = rate * meta["rate_hz"]
+    frames = int(seconds * input_hz)
+    drive = _pingpong_drive(front, tmp, legs=frames // n_frames + 2)
     conf = {"zenoh": client_conf([endpoint], mode="peer", multicast_scouting=False),
             "vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
             "localizer": {"checkpoint": str(ckpt), "threads": 2}, "journal": {"path": str(tmp / "ov.sqlite")},
             "sync": {"odom_wait_s": 0.0}}
-    meta = json.loads((drive / "meta.json").read_text())
-    n_frames = sum(1 for _ in open(drive / "frames.csv")) - 1
-    duration = n_frames / meta["rate_hz"]
-    rate = (1e3 / meta["rate_hz"]) / (period_ms / 2)  # drive seconds per wall second: 2x the processing rate
     svc = ServiceProcess(conf, tmp)
-    rss, published, lat = [], 0, []
+    rss: list[float] = []
+    done = threading.Event()
+
+    def sample_rss() -> None:
+        while not done.wait(10.0):
+            rss.append(svc.rss_mb())
+
+    sampler = threading.Thread(target=sample_rss, daemon=True)
     try:
         _wait_alive(session)
+        sampler.start()
         t0 = time.monotonic()
-        loop = 0
         with PoseCollector(session, vehicle="car1") as col:
-            while time.monotonic() - t0 < seconds:
-                st = replay_drive(drive, rate=rate, session=session, stamp_offset=loop * (duration + 5.0))
-                published += st.frames
-                lat += list(_latencies(col.poses, st.publish_times))
-                rss.append((time.monotonic() - t0, svc.rss_mb()))
-                loop += 1
+            st = replay_drive(drive, rate=rate, session=session, max_frames=frames)
             wall = time.monotonic() - t0
+            lat = _latencies(col.poses, st.publish_times)
+        done.set()
         status = _status(session)
     finally:
+        done.set()
         svc.stop()
-    lat = np.asarray(lat)
     processed = status["counters"]["frames"]
-    return {"seconds": wall, "published": published, "processed": processed, "dropped": status["dropped_frames"],
-            "throughput_hz": processed / wall, "input_hz": published / wall, "lat_median_ms": float(np.median(lat)),
+    return {"seconds": wall, "published": st.frames, "processed": processed, "dropped": status["dropped_frames"],
+            "throughput_hz": processed / wall, "input_hz": st.frames / wall, "lat_median_ms": float(np.median(lat)),
             "lat_p95_ms": float(np.percentile(lat, 95)), "lat_max_ms": float(lat.max()),
-            "rss_mb": [round(r, 1) for _, r in rss], "loops": loop}
+            "rss_mb": [round(r, 1) for r in rss], "errors": status["errors"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -245,14 +289,15 @@ def _write_docs(drive, one, four, ov, src1, src4, args) -> None:
                      f"{r['overhead_p95_ms']:.1f} | {ok} (median, n = {r['n']}) |")
     lines += [
         "", f"Sustained throughput and overload (1 camera; input at twice the rate implied by the median latency "
-        f"above; {ov['seconds']:.0f} s instead of 10 minutes because the CPU is shared; the drive is looped with "
-        "shifted stamps, so fusion sees a position jump at each loop):", "",
+        f"above; {ov['seconds']:.0f} s instead of 10 minutes because the CPU is shared; a continuous drive made of "
+        "the simulator drive played forwards and backwards (reversing) in turn):", "",
         "| input (frames/s) | processed (frames/s) | published | processed | dropped | latency median / p95 / max (ms) "
-        "| service RSS per loop (MB) |",
+        "| service RSS every 10 s (MB) |",
         "| --- | --- | --- | --- | --- | --- | --- |",
         f"| {ov['input_hz']:.2f} | {ov['throughput_hz']:.2f} | {ov['published']} | {ov['processed']} | "
         f"{ov['dropped']} | {ov['lat_median_ms']:.0f} / {ov['lat_p95_ms']:.0f} / {ov['lat_max_ms']:.0f} | "
         f"{', '.join(str(r) for r in ov['rss_mb'])} |", "",
+        f"Rejected inputs during the overload run (status `errors`): {ov['errors'] or 'none'}.", "",
     ]
     text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n\n"
     start = text.find("## Service")

@@ -24,6 +24,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", default=None, help="write {method: {ate_rmse, rpe_100m, max}} here")
     parser.add_argument("--visual", choices=["simulated", "model"], default="simulated",
                         help="simulated PureACL results, or the real model (needs pureacl.model)")
+    parser.add_argument("--weights", default=None, help="--visual model: checkpoint (default: shipped weights)")
     parser.add_argument("--outlier-share", type=float, default=None,
                         help="share of PureACL results replaced by outliers")
     parser.add_argument("--out", default=None,
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     if args.visual == "model":
         from .model_visual import model_visual  # optional: needs pureacl.model and the drive's frames
 
-        visual = model_visual(drive)
+        visual = model_visual(drive, {"weights": args.weights})
     res = run_drift(drive, conf, visual)
     out = Path(args.out) if args.out else (Path(args.json).parent if args.json else Path("drift"))
     out.mkdir(parents=True, exist_ok=True)

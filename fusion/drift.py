@@ -131,8 +131,7 @@ def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float
     ok = ~np.isnan(est[:, 0])
     if ok.sum() < 2:
         return {"ate_rmse": float("nan"), "rpe_100m": float("nan"), "max": float("nan"), "coverage": 0.0}
-    fill = est.copy()
-    row = summary(gt[ok], fill[ok], rpe_m)
+    row = summary(gt[ok], est[ok], rpe_m)
     row["coverage"] = float(ok.mean())
     return row
 
@@ -140,6 +139,7 @@ def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float
 def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None = None) -> DriftResult:
     """All five methods on one drive. ``visual`` overrides the simulated PureACL results."""
     conf = merge_strict(drift_conf, conf or {})
+    conf["engine"] = _sensor_spec(drive, conf["engine"])
     vc = conf["visual"]
     visual = simulate_visual(drive, vc) if visual is None else visual
     gt = drive.gt_pose
@@ -150,18 +150,33 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
         vis[m["key"]] = m["pose"]
     traj["visual"] = vis
     traj["fused_online"], cov, eng = _online(drive, visual, conf)
-    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
     off = np.full_like(gt, np.nan)
-    idx = np.searchsorted(drive.gt_stamp, s)
-    off[idx] = poses
+    try:
+        s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
+        off[np.searchsorted(drive.gt_stamp, s)] = poses
+    except RuntimeError as err:           # e.g. never initialised: reported as NaN rows, not a crash
+        info = {"readmitted": 0, "error": str(err)}
     traj["fused_offline"] = off
     table = {m: _table_row(gt, e, conf["rpe_m"]) for m, e in traj.items()}
     ok = ~np.isnan(traj["fused_online"][:, 0])
-    n = nees(gt[ok], traj["fused_online"][ok], cov[ok])
+    n = nees(gt[ok], traj["fused_online"][ok], cov[ok]) if ok.any() else {
+        k: float("nan") for k in ("mean", "mean_lo", "mean_hi", "frame_lo", "frame_hi", "share_inside")}
     planted = int(sum(m.get("outlier", False) for m in visual))
     stats = {"online": eng.stats(), "offline": info, "outliers_planted": planted,
              "distance_m": float(drive.path_length()[-1]), "frames": int(len(gt))}
     return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)
+
+
+def _sensor_spec(drive: Drive, engine: dict) -> dict:
+    """Odometry error model from the simulator's noise *spec* in meta.json (its sigmas, not the drawn
+    values), unless the caller set them: ``noise.odom.scale_sigma`` and ``yaw_rate_bias_sigma``."""
+    spec = ((drive.meta.get("noise") or {}).get("odom") or {}) if isinstance(drive.meta.get("noise"), dict) else {}
+    odo = dict(engine.get("odometry", {}))
+    if "scale_sigma" in spec:
+        odo.setdefault("rel_sigma_v", float(spec["scale_sigma"]))
+    if "yaw_rate_bias_sigma" in spec:
+        odo.setdefault("sigma_w_bias", float(spec["yaw_rate_bias_sigma"]))
+    return {**engine, "odometry": odo} if odo else engine
 
 
 def _engine_conf(conf: dict) -> dict:

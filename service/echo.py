@@ -64,12 +64,14 @@ def collect_poses(session_conf: dict, n: int | None = None, timeout: float | Non
                   on_pose=None) -> list[dict]:
     """Open a session and collect poses until ``n`` arrived, ``timeout`` passed or ``stop_event`` is set."""
     stop_event = stop_event or threading.Event()
+    deadline = math.inf if timeout is None else time.monotonic() + timeout
     with zenoh.open(make_zenoh_config(session_conf)) as session, \
             PoseCollector(session, prefix, vehicle, stream, on_pose) as col:
-        if n is not None:
-            col.wait(n, timeout)
-        else:
-            stop_event.wait(timeout)
+        while not stop_event.is_set() and time.monotonic() < deadline:
+            if n is not None and col.wait(n, min(0.2, max(0.0, deadline - time.monotonic()))):
+                break
+            if n is None:
+                stop_event.wait(min(0.2, max(0.0, deadline - time.monotonic())))
         return list(col.poses)
 
 

@@ -10,7 +10,8 @@ instance: svc-0
 shard: ["*"]                 # vehicle key chunks served by this instance (e.g. ["fleet-a-$*"])
 vehicles:
   car1:
-    calibration: data/logs/drive_000/meta.json   # cameras + ENU origin + tile folder of a drive
+    # cameras + ENU origin + tile folder of a drive (here: a cross-area test drive of `pureacl sim --out data/sim_front`)
+    calibration: data/sim_front/logs/2030_01_09_drive_0000_sync/meta.json
 tiles:
   folder: null               # null: from each vehicle's calibration file
   zoom: null

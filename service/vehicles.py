@@ -62,6 +62,9 @@ def load_vehicle_setup(vconf: dict, conf: dict) -> VehicleSetup:
     base = Path(".")
     if vconf.get("calibration"):
         path = Path(vconf["calibration"])
+        if not path.exists():
+            raise ConfigError(f"vehicle calibration {path} not found: generate a drive with `pureacl sim` or set "
+                              "vehicles.<name>.calibration (a drive meta.json) or vehicles.<name>.cameras/origin")
         meta = json.loads(path.read_text())
         base = path.parent
     entries = _camera_entries(meta.get("cameras", {})) if meta.get("cameras") else {}

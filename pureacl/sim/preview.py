@@ -60,8 +60,9 @@ def make_preview(root: str | Path, drive: str | None = None, n_frames: int = 3) 
     origin = GeoOrigin(**meta["origin"])
     xy = np.array([[float(r["x"]), float(r["y"])] for r in gt])
     yaw = np.array([float(r["yaw"]) for r in gt])
-    centre = (xy.min(0) + xy.max(0)) / 2
-    span = float((xy.max(0) - xy.min(0)).max()) + 60
+    half_town = yaml.safe_load((root / "sim_config.yaml").read_text())["town"]["size_m"] / 2
+    span = min(float((xy.max(0) - xy.min(0)).max()) + 60, 2 * half_town - 2)
+    centre = np.clip((xy.min(0) + xy.max(0)) / 2, -half_town + span / 2 + 1, half_town - span / 2 - 1)
     lat, lon, _ = origin.from_enu(centre[0], centre[1], 0.0)
     mpp = span / 800
     src = TileSource(root / meta["tiles"]["folder"], meta["tiles"]["zoom"])

@@ -235,9 +235,7 @@ def test_visual_by_image_stamp_attaches_to_its_frame(drive):
     vis = _visual(drive)
     eng = FusionEngine(None, drive.origin)
     for e in _events(drive, vis[:50], 0.0):
-        _feed(eng, e[3], e[4])
-    for e in _events(drive, None, 0.0):
-        if e[3] != "gps" and drive.gt_stamp[50] <= e[0] <= drive.gt_stamp[80]:
+        if e[0] <= drive.gt_stamp[80] + 1e-9:
             _feed(eng, e[3], e[4])
     m = vis[60]
     r = eng.add_visual(float(drive.gt_stamp[60]) + 0.001, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True)

@@ -78,3 +78,5 @@ def test_replayed_sim_drive_matches_offline(tmp_path, tmp_path_factory, endpoint
     ate_traj_on = _ate(t[:, 0], t[:, 1:], gs, gp)
     ate_traj_off = _ate(offline["stamps"], offline["poses"], gs, gp)
     assert ate_traj_on <= 1.1 * ate_traj_off + 1e-3, (ate_traj_on, ate_traj_off)
+    print(f"fused ATE online {ate_on:.3f} m offline {ate_off:.3f} m; smoothed trajectory online {ate_traj_on:.3f} m "
+          f"offline {ate_traj_off:.3f} m; {len(on)} fused poses, {len(visual.poses)} PureACL runs")

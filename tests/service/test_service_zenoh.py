@@ -208,3 +208,15 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
     assert frame == "map" and np.all(np.linalg.eigvalsh(cov) > 0) and att.sequence_number >= 1
     st = _status(client)["vehicles"]["car1"]
     assert st["counters"]["odom"] > 0 and st["counters"]["gps"] > 0 and st["counters"]["frames"] > 0
+
+
+def test_calibration_message_updates_the_rig(endpoint, client, drive1, make_conf, running, errors, wait_until):
+    svc = running(make_conf(endpoint, drive1))
+    K = np.array([[16.0, 0, 15.5], [0, 16.0, 11.5], [0, 0, 1]])
+    client.put(f"{KEYS.base}/camera/front/calibration", P.encode_calibration("front", K, 32, 24, np.eye(4)))
+    client.put(f"{KEYS.base}/camera/rear/calibration", P.encode_calibration("rear", K, 32, 24, np.eye(4)))
+    assert errors.wait_code("unknown_camera") is not None
+    assert wait_until(lambda: svc.workers["car1"].rig.size["front"] == (32, 24))
+    assert np.allclose(svc.workers["car1"].rig.K["front"], K)
+    client.put(KEYS.image("front"), _good_image(5.0, size=(64, 48)))  # the old size is now wrong
+    assert errors.wait_code("image_size") is not None
