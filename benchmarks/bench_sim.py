@@ -7,8 +7,10 @@ section of docs/BENCHMARKS.md with the results.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
+import re
 import time
 from pathlib import Path
 
@@ -50,6 +52,22 @@ def bench_render(assets: TownAssets, rig_kind: str, size, frames: int) -> tuple[
     return 1.0 / dt, n_rays / dt
 
 
+def dataset_times() -> list[str]:
+    """Generation times of the default datasets, read from their nohup logs (``data/sim_*.log``)."""
+    out = []
+    for name, cmd in (("sim_front", "--config sim_default"), ("sim_surround", "--config sim_surround")):
+        log = DOC.parents[1] / "data" / f"{name}.log"
+        ready = DOC.parents[1] / "data" / name / "DATA_READY"
+        if not (log.exists() and ready.exists()):
+            continue
+        m = re.search(r"wrote \S+ in ([0-9.]+) s", log.read_text())
+        info = json.loads(ready.read_text())
+        if m:
+            out.append(f"| dataset `pureacl sim {cmd} --out data/{name}` ({info['drives']} drives, "
+                       f"{info['frames']} frames) | {float(m.group(1)) / 60:.1f} min |")
+    return out
+
+
 def write_section(text: str) -> None:
     doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
     start = doc.find("\n## Simulator\n")
@@ -84,7 +102,7 @@ def main() -> None:
              f"`.venv/bin/python -m benchmarks.bench_sim --write` on {platform.machine()}, {os.cpu_count()} cores, "
              f"one thread, load average {load:.1f} at the start (other engineers' jobs share the 2 cores; "
              "treat as lower bounds of speed). Rendering includes per-frame traffic (30 cars, 50 pedestrians).",
-             "", "| what | result |", "| --- | --- |"] + [f"| {a} | {b} |" for a, b in rows] + [""]
+             "", "| what | result |", "| --- | --- |"] + [f"| {a} | {b} |" for a, b in rows] + dataset_times() + [""]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.write:

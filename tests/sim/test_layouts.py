@@ -113,3 +113,30 @@ def test_ford_layout_loads(tmp_path, small_conf):
     heights = -s["T_cam2body"].t[:, 2]
     assert np.allclose(heights.numpy(), [1.55, 1.60, 1.52, 1.52], atol=1e-4)
     assert s["sat_image"].shape == (3, 128, 128)
+
+
+def test_preview_montage(front_root):
+    from pureacl.data.sample import read_rgb_uint8
+    from pureacl.sim.preview import make_preview
+
+    png = make_preview(front_root, n_frames=2)
+    img = read_rgb_uint8(png)
+    assert img.shape[0] > 400 and img.shape[1] > 800 and img.std() > 10
+
+
+def test_cli_flags_map_to_config():
+    import argparse
+
+    from pureacl.sim.cli import build_conf, configure
+
+    p = argparse.ArgumentParser()
+    configure(p)
+    conf = build_conf(p.parse_args(["--out", "x", "--towns", "3", "--frames-per-drive", "7", "--rig", "surround",
+                                    "--seed", "5", "--size", "96x64", "gps.white_sigma_m=1.5"]))
+    assert conf["splits"]["train_towns"] == 3 and conf["splits"]["frames_per_drive"] == 7
+    assert conf["rig"] == "surround" and conf["seed"] == 5 and conf["size"] == "96x64"
+    assert conf["gps"]["white_sigma_m"] == 1.5
+    with pytest.raises(ValueError):
+        build_conf(p.parse_args(["--out", "x", "gps.whit_sigma=1"]))
+    shipped = build_conf(p.parse_args(["--config", "sim_default"]))
+    assert shipped["splits"]["train_towns"] == 8 and shipped["rig"] == "front"
