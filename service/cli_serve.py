@@ -6,7 +6,10 @@ import argparse
 import json
 import logging
 import signal
+import sys
 import threading
+
+from pureacl.config import ConfigError
 
 from .config import DEFAULT_CONFIG_PATH, load_service_config
 from .server import run_service
@@ -30,11 +33,15 @@ def run(args: argparse.Namespace) -> int:
                      ("config_file", args.zenoh_config)):
         if val:
             update["zenoh"][key] = val
-    conf = load_service_config(args.config, args.overrides, update)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    status = run_service(conf, stop)
+    try:
+        conf = load_service_config(args.config, args.overrides, update)
+        status = run_service(conf, stop)
+    except (ConfigError, FileNotFoundError) as e:  # a setup problem, not a crash: say what to fix
+        print(f"pureacl serve: {e}", file=sys.stderr)
+        return 2
     if args.status_out:
         with open(args.status_out, "w") as f:
             json.dump(status, f, indent=1)

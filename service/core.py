@@ -13,6 +13,7 @@ import math
 import threading
 import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,12 +69,17 @@ class VehicleProcessor:
         journal: measurement/pose journal (replayed by :meth:`restore`).
         max_future_s: stamps further ahead of the newest stamp are rejected.
         visual_every: localize every n-th camera set (the others are fused from odometry and GPS).
+        engine_factory: builds a fresh engine; when given, an engine exception rebuilds the engine
+            from the journal (the failing measurement is dropped and reported as ``internal``).
     """
 
     def __init__(self, name: str, engine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
-                 max_future_s: float = 60.0, visual_every: int = 1):
+                 max_future_s: float = 60.0, visual_every: int = 1, engine_factory: Callable[[], Any] | None = None):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
         self.visual_every = max(1, int(visual_every))
+        self.engine_factory = engine_factory
+        self.pending: list[Output] = []  # outputs recovered by a rebuild, published by the caller
+        self._key_map: dict[int, int] = {}  # journaled frame key -> engine key (differ only after a rebuild gap)
         self.last_localize_ms = 0.0
         self.n_frames = 0  # frames added to the engine (journaled ones included)
         self.clock = StreamClock(max_future_s)
@@ -89,9 +95,15 @@ class VehicleProcessor:
         """Replay the journal into the engine; returns fused poses journaled but never published."""
         frames: dict[int, float] = {}
         for rec in self.journal.measurements(self.name):
-            self._apply(rec)
+            try:
+                self._apply(rec)
+            except Exception as e:  # a record the engine cannot take again: skip it, keep the rest
+                log.warning("journal replay of %s: %s record at %.3f failed: %s", self.name, rec["type"],
+                            rec["stamp"], e)
+                self.counters["restore_errors"] += 1
+                continue
             if rec["type"] == "frame":
-                frames[rec["key"]] = rec["stamp"]
+                frames[self._key_map[rec["key"]]] = rec["stamp"]
             self.counters[f"restored_{rec['type']}"] += 1
         self.engine.decisions()
         self.published = set(self.journal.published_stamps(self.name, "fused"))
@@ -114,17 +126,51 @@ class VehicleProcessor:
             self.engine.add_gps(stamp, rec["lat"], rec["lon"], np.asarray(rec["cov"], float))
             self.clock.accept("gps", stamp)
         elif t == "frame":
-            key = self.engine.add_frame(stamp)
-            if key != rec["key"]:
-                raise RuntimeError(f"journal replay of {self.name}: frame key {key} != journaled {rec['key']}")
+            self._key_map[rec["key"]] = self.engine.add_frame(stamp)
             self.clock.accept("frame", stamp)
             self.n_frames += 1
         elif t == "visual":
-            self.engine.add_visual(rec["key"], _pose2(rec["pose"]), np.asarray(rec["cov_map"], float),
-                                   bool(rec["converged"]), rec.get("quality"))
+            self.engine.add_visual(self._key_map.get(rec["key"], rec["key"]), _pose2(rec["pose"]),
+                                   np.asarray(rec["cov_map"], float), bool(rec["converged"]), rec.get("quality"))
+
+    def _recover(self, err: Exception) -> BadInput:
+        """After an engine exception: rebuild the engine from the journal (if possible)."""
+        log.error("fusion engine of %s failed: %s: %s", self.name, type(err).__name__, err)
+        self.counters["engine_failures"] += 1
+        if self.engine_factory is None:
+            return BadInput("internal", f"fusion failed: {type(err).__name__}: {err}")
+        self.engine = self.engine_factory()
+        self.clock = StreamClock(self.clock.max_future_s)
+        self.n_frames, self._key_map = 0, {}
+        self.pending += self.restore()
+        self.counters["engine_rebuilds"] += 1
+        return BadInput("internal", f"fusion failed ({type(err).__name__}: {err}); the measurement was dropped "
+                                    "and the engine rebuilt from the journal")
+
+    def pop_pending(self) -> list[Output]:
+        out, self.pending = self.pending, []
+        return out
 
     # measurements -------------------------------------------------------------------------
     def on_odom(self, m: OdomMsg) -> None:
+        self._guarded(self._on_odom, m)
+
+    def on_gps(self, m: GpsMsg) -> None:
+        self._guarded(self._on_gps, m)
+
+    def on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
+        """Localize one camera set at ``stamp``, fuse it and return the messages to publish."""
+        return self._guarded(self._on_camera_set, stamp, images)
+
+    def _guarded(self, fn, *args):
+        try:
+            return fn(*args)
+        except BadInput:
+            raise
+        except Exception as e:  # engine (or localizer) bug: keep serving on a consistent engine
+            raise self._recover(e) from None
+
+    def _on_odom(self, m: OdomMsg) -> None:
         self.clock.check("odom", m.stamp)
         rec = {"type": "odom", "stamp": m.stamp, "v": m.v, "yaw_rate": m.yaw_rate, "var_v": m.var_v,
                "var_w": m.var_yaw_rate}
@@ -132,7 +178,7 @@ class VehicleProcessor:
         self._apply(rec)
         self.counters["odom"] += 1
 
-    def on_gps(self, m: GpsMsg) -> None:
+    def _on_gps(self, m: GpsMsg) -> None:
         self.clock.check("gps", m.stamp)
         rec = {"type": "gps", "stamp": m.stamp, "lat": m.lat, "lon": m.lon, "cov": m.cov_en.tolist()}
         self.journal.append(self.name, rec)
@@ -144,15 +190,19 @@ class VehicleProcessor:
     def last_odom_stamp(self) -> float | None:
         return self.clock.last.get("odom")
 
-    def on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
-        """Localize one camera set at ``stamp``, fuse it and return the messages to publish."""
+    def _on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
         self.clock.check("frame", stamp)
         pred = self.engine.predict(stamp)
         visual = None
         if pred is not None and self.n_frames % self.visual_every == 0:
             T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
             t0 = time.perf_counter()
-            visual = self.localizer.localize(images, T_init, stamp)  # BadInput("map_coverage") propagates
+            try:
+                visual = self.localizer.localize(images, T_init, stamp)
+            except BadInput:
+                raise  # e.g. map_coverage
+            except Exception as e:  # a localizer failure leaves the engine untouched: no rebuild
+                raise BadInput("internal", f"localizer failed: {type(e).__name__}: {e}") from None
             self.last_localize_ms = 1e3 * (time.perf_counter() - t0)
         else:
             self.last_localize_ms = 0.0

@@ -103,6 +103,7 @@ class VehicleWorker:
                 self._drain_fifo()
                 self._collect_images()
                 self._process_newest_set()
+                self._publish(self.proc.pop_pending())
             except Exception as e:  # a bug must not kill the vehicle: report and go on
                 log.exception("worker %s", self.name)
                 self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", self.keys.base)
@@ -246,9 +247,10 @@ class Service:
         self._restored: dict[str, list[Output]] = {}
         for name, vconf in conf["vehicles"].items():
             setup = load_vehicle_setup(vconf, conf)
-            proc = VehicleProcessor(name, engine_factory(name, setup, conf), localizer_factory(name, setup, conf),
+            make_engine = _bind(engine_factory, name, setup, conf)
+            proc = VehicleProcessor(name, make_engine(), localizer_factory(name, setup, conf),
                                     setup.origin, self.journal, conf["limits"]["max_future_s"],
-                                    conf["localizer"]["every_n"])
+                                    conf["localizer"]["every_n"], make_engine)
             self._restored[name] = proc.restore()
             self.workers[name] = VehicleWorker(self, name, proc, setup.rig)
         if conf["ros2"]["enabled"]:
@@ -384,6 +386,10 @@ class Service:
         gid = bytes.fromhex(str(self.session.zid()).rjust(32, "0"))[-ros2.GID_SIZE:]
         att = ros2.Attachment(seq + 1, time.time_ns(), gid).encode()
         self.session.put(key, cdr, attachment=att)
+
+
+def _bind(factory: EngineFactory, name: str, setup: VehicleSetup, conf: dict) -> Callable[[], object]:
+    return lambda: factory(name, setup, conf)
 
 
 def _ros_image_cb(w: VehicleWorker, cam: str, key: str):

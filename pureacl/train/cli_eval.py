@@ -66,7 +66,6 @@ def _table(args, conf, path: Path) -> dict:
 def _ablations(args, conf, path: Path) -> dict:
     trained = dict(s.split("=", 1) for s in args.ablation_checkpoint)
     names = ablation_names(args.layout, trained) if args.ablation == "all" else [args.ablation]
-    conf = {**conf, "max_frames": args.max_frames or conf["max_frames"]}
     tables = {n: run_ablation(n, path, args.dataset, args.layout, args.split, conf, trained) for n in names}
     print(format_table(tables, title=f"ablations on {args.split}"))
     return tables[names[0]] | {"ablations": tables} if len(names) > 1 else tables[names[0]]
@@ -74,6 +73,8 @@ def _ablations(args, conf, path: Path) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     conf = load_config(DEFAULT_EVAL_CONF, args.config, args.overrides)
+    if args.max_frames:
+        conf["max_frames"] = args.max_frames
     rig = args.rig or ("front" if args.layout == "kitti" else "surround")
     path = checkpoint_for(args.checkpoint, rig)
     if args.ablation:

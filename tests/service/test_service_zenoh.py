@@ -28,8 +28,9 @@ def test_replay_produces_fused_poses_and_queryables(endpoint, client, drive1, ma
         stats = replay_drive(drive1, rate=0, session=client, lockstep=True, lockstep_timeout=30)
         assert stats.frames == 60
         assert fused.wait(30, timeout=20), f"only {len(fused.poses)} fused poses"
-    st = _status(client)
-    v = st["vehicles"]["car1"]
+        st = _status(client)
+        v = st["vehicles"]["car1"]
+        assert fused.wait(v["latency_ms"]["n"], timeout=10)  # every published pose arrives
     assert st["health"] == "ok" and v["counters"]["frames"] == 60 and v["dropped_frames"] == 0
     assert v["counters"]["odom"] > 0 and v["counters"]["gps"] > 0
     assert v["latency_ms"]["n"] == len(fused.poses) and v["latency_ms"]["p95"] is not None
@@ -141,7 +142,7 @@ def test_overload_drops_frames_and_stays_current(endpoint, client, drive1, make_
     assert wait_until(accounted), "every frame is either processed or counted as dropped"
     v = _status(client)["vehicles"]["car1"]
     assert v["dropped_frames"] > 0
-    assert v["latency_ms"]["p95"] < 1e3 * (3 * delay + 0.1)
+    assert v["latency_ms"]["p95"] < 1e3 * 0.6  # bounded: an unbounded backlog would reach ~1.5 s here
 
 
 def test_two_cameras_sets_grouped_within_tolerance(endpoint, client, drive4, make_conf, running):

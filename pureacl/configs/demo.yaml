@@ -1,0 +1,29 @@
+# `pureacl demo` (= `make demo`): the whole system on one simulator town the shipped weights never saw.
+# Every key: pureacl/demo.py DEFAULT_CONF. Overrides: `pureacl demo sim.duration_s=60 replay.rate=1`.
+sim:
+  seed: 42                  # town seed 42000; the demo refuses to run on a town of a training dataset
+  origin: {lat: 48.95, lon: 8.50}   # ~7 km from the training towns (sim_default: 49.011..49.081, 8.416..8.431)
+  duration_s: 90.0          # one drive of 1.5 minutes
+  frames: null              # camera frames; null: duration_s x frame_rate_hz + 1
+  frame_rate_hz: 5.0        # camera rate; odometry keeps the simulator's 50 Hz
+  gps_rate_hz: null         # null: the camera rate (fusion attaches a GPS fix to a frame within 0.1 s)
+  size: null                # camera WxH; null: the CPU default 320x96
+  overrides: {}             # further `pureacl sim` keys, e.g. {gps: {bias_sigma_m: 3.0}}
+data:
+  root: null                # cache of generated towns; null: $PUREACL_DATA/demo or ./data/demo
+model:
+  checkpoint: null          # null: pureacl/weights/pureacl_front.pt
+service:
+  threads: 2
+  every_n: 1                # PureACL on every processed frame
+  sat_size: 256             # satellite patch px at 0.32 m/px (82 m)
+  odom_wait_s: 0.25
+  fusion:                   # overrides of the service's fusion section (fusion.engine.default_conf keys)
+    mode: full              # a 90-s drive: the whole graph in iSAM2 (fixed_lag is for hours-long drives)
+replay:
+  rate: 1.0                 # times real time (0: as fast as possible); the service drops frames it cannot keep up with
+  encoding: png             # send the simulator's PNG files as they are
+  drain_timeout_s: 60.0
+report:
+  enabled: true
+  zoom_half_m: 20.0         # half width of the zoomed map panel

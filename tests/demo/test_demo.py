@@ -1,0 +1,104 @@
+"""`pureacl demo` at the tiny size: town -> zenoh service -> replay -> table -> HTML report, cleanly stopped."""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import os
+import re
+import threading
+from pathlib import Path
+
+import pytest
+import torch
+
+from pureacl import cli
+from pureacl.config import ConfigError
+from pureacl.demo import METHODS, build_conf, check_unseen, sim_conf_of
+from pureacl.model import PureACL, save_checkpoint
+from pureacl.paths import weights_dir
+
+
+def _checkpoint(tmp_path: Path) -> Path:
+    """The shipped front weights, or (before they exist) a seeded random model with few LM iterations."""
+    shipped = weights_dir() / "pureacl_front.pt"
+    if shipped.exists():
+        return shipped
+    torch.manual_seed(0)
+    return save_checkpoint(tmp_path / "random_front.pt", PureACL({"optimizer": {"iterations": 3}}))
+
+
+def _children() -> list[int]:
+    """Pids of live processes whose parent is this process."""
+    me, out = os.getpid(), []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == me and fields[0] != "Z":
+            out.append(int(d.name))
+    return out
+
+
+@pytest.mark.slow
+def test_tiny_demo_end_to_end(tmp_path, capsys):
+    before = set(_children())
+    out = tmp_path / "out"
+    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(_checkpoint(tmp_path)), "--no-progress",
+                   f"data.root={tmp_path / 'towns'}"])
+    printed = capsys.readouterr().out
+    assert rc == 0, printed
+    res = json.loads((out / "results.json").read_text())
+    # the table: five rows, each with poses and finite figures, printed too
+    assert [r["method"] for r in res["rows"]] == list(METHODS)
+    for r in res["rows"]:
+        assert r["poses"] > 0, r
+        assert all(math.isfinite(r[k]) and r[k] >= 0 for k in ("ate_m", "lateral_m", "longitudinal_m", "yaw_deg")), r
+        assert r["method"] in printed
+    assert res["rows"][0]["ate_m"] < 20  # GPS only: the simulator's few-metre noise, matched to the right stamps
+    # the service really ran over zenoh: frames published, processed, fused poses received
+    assert res["published"] == 41 and 0 < res["processed"] <= res["published"] and res["fused"] > 0
+    # one self-contained report with the four figures embedded
+    report = Path(res["report"])
+    assert report.exists() and str(report) in printed
+    page = report.read_text()
+    images = re.findall(r"src='data:image/png;base64,([A-Za-z0-9+/=]+)'", page)
+    assert len(images) == 4
+    assert all(base64.b64decode(im)[:8] == b"\x89PNG\r\n\x1a\n" for im in images)
+    for heading in ("satellite map", "Error over time", "confidence maps", "latency"):
+        assert heading in page
+    # stopped cleanly: no child process, no service or replay thread left
+    assert set(_children()) <= before
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("pureacl-") and t.is_alive()]
+    # a second run reuses the cached town
+    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(_checkpoint(tmp_path)), "--no-progress",
+                   "--no-report", f"data.root={tmp_path / 'towns'}"])
+    assert rc == 0 and "reused town" in capsys.readouterr().out
+    assert len(list((tmp_path / "towns").iterdir())) == 1
+
+
+def test_demo_conf_is_strict_and_flags_apply():
+    conf = build_conf(tiny=True, frames=12, rate=3.0, report=False, overrides=["service.every_n=2"])
+    assert conf["sim"]["frames"] == 12 and conf["replay"]["rate"] == 3.0 and not conf["report"]["enabled"]
+    assert conf["service"]["every_n"] == 2
+    sim = sim_conf_of(conf)
+    assert sim["splits"]["frames_per_drive"] == 12 and sim["size"] == "160x48"
+    assert sim["gps"]["rate_hz"] == sim["drive"]["rate_hz"] == 5.0  # GPS fixes on the camera stamps
+    with pytest.raises(ConfigError):
+        build_conf(overrides=["sim.sed=3"])
+    with pytest.raises(ConfigError):
+        sim_conf_of(build_conf(overrides=["sim.overrides={gsp: {rate_hz: 1}}"]))
+
+
+def test_demo_refuses_a_training_town(tmp_path):
+    ckpt = tmp_path / "missing.pt"   # no training record: the shipped dataset configs still count
+    check_unseen(sim_conf_of(build_conf()), ckpt, tmp_path)           # the default demo town is unseen
+    with pytest.raises(RuntimeError, match="seed"):
+        check_unseen(sim_conf_of(build_conf(overrides=["sim.seed=0"])), ckpt, tmp_path)   # sim_default's towns
+    with pytest.raises(RuntimeError, match="from a town"):
+        check_unseen(sim_conf_of(build_conf(overrides=["sim.origin.lat=49.011", "sim.origin.lon=8.416"])),
+                     ckpt, tmp_path)
