@@ -63,6 +63,9 @@ def load_service_config(path: str | Path | None = None, overrides: Sequence[str]
     conf = merge_strict(conf, parse_overrides(overrides))
     for name, v in conf["vehicles"].items():
         conf["vehicles"][name] = merge_strict(conf["vehicle_defaults"], v or {}, f"vehicles.{name}.")
+    if not isinstance(conf["journal"]["path"], str | Path):
+        raise ConfigError(f"journal.path must be a path or ':memory:', got {conf['journal']['path']!r} "
+                          "(quote it on the command line: journal.path=\"':memory:'\")")
     if conf["zenoh"]["mode"] not in ("peer", "client", "router"):
         raise ConfigError(f"zenoh.mode must be peer, client or router, got {conf['zenoh']['mode']!r}")
     return conf
