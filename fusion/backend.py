@@ -98,6 +98,10 @@ class Backend:
         self._update(self.solver, clean, all_values, old_stamps)
         self.fallbacks += 1
 
+    def live_indices(self) -> set[int]:
+        """Frame indices that are variables of the solver (fixed lag: not marginalised yet)."""
+        return {gtsam.Symbol(k).index() for k in self.solver.getLinearizationPoint().keys()}
+
     def estimate(self, index: int) -> gtsam.Pose2:
         return self.solver.calculateEstimatePose2(frame_key(index))
 

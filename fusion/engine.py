@@ -412,9 +412,25 @@ class FusionEngine:
         self._last_key = len(self.stamps) - 1
         self.initialized = True
         self._counts["initializations"] += 1
+        self._freeze_marginalised(values)
         buffered, self._buffer = sorted(self._buffer, key=lambda m: (m.key, m.kind, m.stamp)), []
+        backend = self.backend
         for m in buffered:
-            self._process(m)
+            # a re-initialisation triggered by one of these (kidnap) starts a new segment: the rest are
+            # decided against that one (too_late when older than it), never against a discarded solver
+            self._process(m) if self.backend is backend else self._submit(m)
+
+    def _freeze_marginalised(self, values: gtsam.Values) -> None:
+        """Fixed lag: a segment that starts late (start-up or re-initialisation long after its first frame)
+        spans more than the lag, so its first update already marginalises the oldest frames; their final
+        estimate is the start-up value (``_freeze_leaving`` only sees frames that leave a later update)."""
+        if not self.backend.fixed_lag:
+            return
+        live = self.backend.live_indices()
+        while self._freeze_next <= self._last_key and self._freeze_next not in live:
+            if self.conf["keep_trajectory"]:
+                self._frozen[self._freeze_next] = _vec(values.atPose2(frame_key(self._freeze_next)))
+            self._freeze_next += 1
 
     def _check_kidnap(self) -> None:
         kc = self.conf["kidnap"]

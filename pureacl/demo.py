@@ -23,9 +23,11 @@ import argparse
 import copy
 import hashlib
 import json
+import logging
 import math
 import os
 import socket
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -50,6 +52,7 @@ DEFAULT_CONF: dict[str, Any] = {
         "frame_rate_hz": 5.0,    # camera rate (odometry keeps the simulator's 50 Hz)
         "gps_rate_hz": None,     # None: the camera rate (fusion attaches a fix to a frame within 0.1 s)
         "size": None,            # camera image WxH; None: the rig's CPU default (320x96)
+        "road_margin_m": 80.0,   # roads this far inside the 400-m town: the 82-m satellite patch stays on the map
         "overrides": {},         # any further `pureacl sim` config keys (nested)
     },
     "data": {"root": None},      # cache root of generated towns; None: $PUREACL_DATA/demo or ./data/demo
@@ -67,13 +70,17 @@ DEFAULT_CONF: dict[str, Any] = {
 
 # `--tiny`: the size of the test (a few seconds of driving in a small town, small images).
 TINY: dict[str, Any] = {
-    "sim": {"duration_s": 8.0, "frame_rate_hz": 5.0, "size": "160x48",
+    "sim": {"duration_s": 8.0, "frame_rate_hz": 5.0, "size": "160x48", "road_margin_m": 45.0,
             "overrides": {"town": {"size_m": 200.0, "roads": {"grid": 2},
                                    "objects": {"building_tries": 200, "max_buildings": 20, "park_trees": 10}},
                           "drive": {"moving_cars": 5, "pedestrians": 5}}},
     "service": {"sat_size": 128, "odom_wait_s": 0.0},
     "replay": {"rate": 2.0, "drain_timeout_s": 30.0},
 }
+
+class DemoError(RuntimeError):
+    """The demo cannot run as configured (e.g. its town is one the weights were trained on)."""
+
 
 METHODS = ("GPS only", "odometry only", "visual only (PureACL)", "fused online", "smoothed offline")
 COLUMNS = ("method", "poses", "ATE RMSE (m)", "lateral RMSE (m)", "longitudinal RMSE (m)", "yaw RMSE (deg)")
@@ -114,7 +121,11 @@ def build_conf(config: str | Path | None = "demo", tiny: bool = False, frames: i
 def run(args: argparse.Namespace) -> int:
     conf = build_conf(args.config or "demo", args.tiny, args.frames, args.rate, args.checkpoint,
                       not args.no_report, args.overrides or [])
-    result = run_demo(conf, args.out, progress=not args.no_progress)
+    try:
+        result = run_demo(conf, args.out, progress=not args.no_progress)
+    except (FileNotFoundError, DemoError) as e:  # no weights, or a town the weights saw: say so, no traceback
+        print(f"pureacl demo: {e}", file=sys.stderr)
+        return 2
     return 0 if result["ok"] else 1
 
 
@@ -142,6 +153,7 @@ def sim_conf_of(conf: dict) -> dict:
         "origin": {"lat": float(s["origin"]["lat"]), "lon": float(s["origin"]["lon"])},
         "splits": {"train_towns": 0, "test_towns": 1, "drives_per_town": 1, "frames_per_drive": frames,
                    "val_frames": 0, "same_area_frames": 0},
+        "town": {"roads": {"margin_m": float(s["road_margin_m"])}},
         "drive": {"rate_hz": float(s["frame_rate_hz"])},
         "gps": {"rate_hz": float(s["gps_rate_hz"] or s["frame_rate_hz"])}})
     return merge_strict(sim, s["overrides"] or {})
@@ -192,10 +204,10 @@ def check_unseen(sim: dict, checkpoint: Path, cache_root: Path, min_distance_m: 
     seed, origin = town_seed(sim, 0), town_origin(sim, 0)
     for s, o, src in training_towns(checkpoint, cache_root):
         if s == seed:
-            raise RuntimeError(f"demo town seed {seed} is also a town of {src}: pick another sim.seed")
+            raise DemoError(f"demo town seed {seed} is also a town of {src}: pick another sim.seed")
         d = float(np.linalg.norm(origin.to_enu(o.lat, o.lon, o.alt)[:2]))
         if d < min_distance_m:
-            raise RuntimeError(f"demo town lies {d:.0f} m from a town of {src}: move sim.origin")
+            raise DemoError(f"demo town lies {d:.0f} m from a town of {src}: move sim.origin")
 
 
 def ensure_town(sim: dict, folder: Path, progress: bool) -> Path:
@@ -206,7 +218,7 @@ def ensure_town(sim: dict, folder: Path, progress: bool) -> Path:
         generate(sim, folder, progress=progress)
     drives = sorted(p.parent for p in (folder / "logs").glob("*/DONE"))
     if not drives:
-        raise RuntimeError(f"no finished drive in {folder}")
+        raise DemoError(f"no finished drive in {folder}")
     return drives[0]
 
 
@@ -216,6 +228,19 @@ def resolve_checkpoint(conf: dict) -> Path:
         raise FileNotFoundError(f"no PureACL weights at {path}: train and ship them (docs/TRAINING.md) or pass "
                                 "--checkpoint PATH")
     return path
+
+
+@contextmanager
+def _quiet_service_warnings() -> Iterator[None]:
+    """Per-input rejection warnings of the service would interleave with the progress bar; they are
+    counted in its status (printed after the replay). Errors still show."""
+    logger = logging.getLogger("service")
+    level = logger.level
+    logger.setLevel(logging.ERROR)
+    try:
+        yield
+    finally:
+        logger.setLevel(level)
 
 
 def free_port() -> int:
@@ -577,9 +602,11 @@ def run_demo(conf: dict, out: str | Path = "runs/demo", progress: bool = True) -
     journal = _fresh(out / "service_journal.sqlite")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     svc_conf = service_conf(conf, drive, checkpoint, endpoint, journal)
-    with stage("2/5 service + replay over zenoh", timings):
+    with stage("2/5 service + replay over zenoh", timings), _quiet_service_warnings():
         online = replay_and_collect(conf, svc_conf, drive, endpoint, progress)
     status = _vehicle_status(online["status"])
+    if status.get("errors"):
+        print(f"[demo] inputs the service rejected (counted in its status): {status['errors']}", flush=True)
     processed, published = _processed(online["status"]), online["frames_published"]
     print(f"[demo] published {published} frames in {online['wall_s']:.1f} s (rate {conf['replay']['rate']:g}x); "
           f"the service processed {processed}, dropped {status.get('dropped_frames', 0)} stale ones; "
@@ -588,19 +615,26 @@ def run_demo(conf: dict, out: str | Path = "runs/demo", progress: bool = True) -
         series = evaluate(drive, online, journal, svc_conf)
         rows = [table_row(m, series[m]) for m in METHODS]
     print(format_table(rows), flush=True)
+    reinit = int(status.get("fusion", {}).get("reinit", 0))
+    if reinit and rows[-1]["poses"] < processed:
+        print(f"[demo] the fusion re-initialised {reinit} time(s) (kidnap recovery); the offline smoother covers "
+              f"the last segment ({rows[-1]['poses']} of {processed} frames)", flush=True)
     lat = status.get("latency_ms", {})
     details = {"town": f"seed {sim['seed']} (town seed {sim['seed'] * 1000}), {folder}", "drive": str(drive),
                "frames": f"{published} published, {processed} processed by the service, "
                          f"{status.get('dropped_frames', 0)} dropped as stale",
                "replay rate": f"{conf['replay']['rate']:g}x real time ({online['wall_s']:.1f} s)",
                "checkpoint": str(checkpoint), "zenoh": f"peer on {endpoint}, multicast scouting off",
-               "service latency (status)": f"median {lat.get('median')} ms, p95 {lat.get('p95')} ms",
+               "service latency (status)": f"median {lat.get('median') or math.nan:.0f} ms, "
+                                           f"p95 {lat.get('p95') or math.nan:.0f} ms",
                "fusion": json.dumps(status.get("fusion", {})), "rejected": json.dumps(status.get("rejected", {}))}
     traj = np.asarray(online["trajectory"].get("poses") or np.zeros((0, 4)), float).reshape(-1, 4)
     tq = table_row("trajectory query", error_series(series["odometry only"]["stamps"], series["odometry only"]["gt"],
                                                     traj[:, 0], traj[:, 1:]))
     details["service trajectory query"] = (f"{tq['poses']} poses, ATE {tq['ate_m']:.2f} m, yaw RMSE "
                                            f"{tq['yaw_deg']:.2f} deg (the service's own smoothed estimate)")
+    print(f"[demo] the service's trajectory queryable (its smoothed estimate of every frame): {tq['poses']} poses, "
+          f"ATE {tq['ate_m']:.2f} m, yaw RMSE {tq['yaw_deg']:.2f} deg", flush=True)
     report = None
     if conf["report"]["enabled"]:
         with stage("4/5 report", timings):

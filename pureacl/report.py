@@ -71,8 +71,14 @@ def plot_map(path: str | Path, gt: np.ndarray, tracks: Mapping[str, np.ndarray],
         ax0.add_patch(cov_ellipse(fused[i, :2], fused_cov[i, :2, :2], "cyan", lw=0.8))
     c = 0.5 * (gt[:, :2].min(0) + gt[:, :2].max(0))
     half = 0.5 * float(np.ptp(gt[:, :2], axis=0).max()) + 15.0
-    ax0.set_xlim(c[0] - half, c[0] + half)
-    ax0.set_ylim(c[1] - half, c[1] + half)
+    lim = np.array([[c[0] - half, c[0] + half], [c[1] - half, c[1] + half]])
+    if sat is not None:  # shift the square view inside the map where it fits
+        ext = np.asarray(sat[1], float).reshape(2, 2)
+        for k in range(2):
+            shift = max(ext[k, 0] - lim[k, 0], 0.0) + min(ext[k, 1] - lim[k, 1], 0.0)
+            lim[k] += shift if lim[k, 1] - lim[k, 0] <= ext[k, 1] - ext[k, 0] else 0.0
+    ax0.set_xlim(*lim[0])
+    ax0.set_ylim(*lim[1])
     ax0.set_title("whole drive on the satellite map" + ("" if sat is not None else " (no tiles)"))
     near = np.abs(fused[:, :2] - zoom_centre).max(1) < zoom_half_m if len(fused) else np.zeros(0, bool)
     for i in np.flatnonzero(near):
@@ -105,13 +111,13 @@ def plot_errors(path: str | Path, t0: float, series: Mapping[str, tuple[np.ndarr
             continue
         style = "." if name.startswith("GPS") or name.startswith("visual") else "-"
         kw = {"color": COLOURS.get(name), "ms": 2.5, "lw": 1.3, "label": name}
-        ax0.plot(t - t0, np.maximum(e_pos, 1e-3), style, **kw)
-        ax1.plot(t - t0, np.degrees(np.abs(e_yaw)), style, **kw)
-    ax0.set_yscale("log")
-    yaw = [np.degrees(np.abs(e)) for _, _, e in series.values() if len(e)]
-    ax1.set_ylim(0, max(5.0, float(np.percentile(np.concatenate(yaw), 98))) if yaw else 5.0)
+        ax0.plot(t - t0, np.maximum(e_pos, 1e-2), style, **kw)
+        ax1.plot(t - t0, np.maximum(np.degrees(np.abs(e_yaw)), 1e-2), style, **kw)
+    for ax in (ax0, ax1):
+        ax.set_yscale("log")
+        ax.set_ylim(bottom=1e-2)
     ax0.set_ylabel("position error (m, log)")
-    ax1.set_ylabel("|yaw error| (deg)")
+    ax1.set_ylabel("|yaw error| (deg, log)")
     ax1.set_xlabel("time since the drive start (s)")
     for ax in (ax0, ax1):
         ax.grid(True, which="both", alpha=0.3)
@@ -166,7 +172,7 @@ def write_html(path: str | Path, title: str, intro: str, columns: Sequence[str],
     """One self-contained page: intro, results table, figures (heading, PNG path, caption; the
     PNG is embedded as base64) and a details list."""
     parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>",
-             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1><p>{intro}</p>",
+             f"<style>{_CSS}</style></head><body><h1>{html.escape(title)}</h1><div>{intro}</div>",
              "<h2>Results</h2>", _table_html(columns, rows)]
     for heading, png, caption in figures:
         data = base64.b64encode(Path(png).read_bytes()).decode("ascii")

@@ -8,6 +8,7 @@ sim:
   frame_rate_hz: 5.0        # camera rate; odometry keeps the simulator's 50 Hz
   gps_rate_hz: null         # null: the camera rate (fusion attaches a GPS fix to a frame within 0.1 s)
   size: null                # camera WxH; null: the CPU default 320x96
+  road_margin_m: 80.0       # roads this far inside the 400-m town: the 82-m satellite patch stays on the map
   overrides: {}             # further `pureacl sim` keys, e.g. {gps: {bias_sigma_m: 3.0}}
 data:
   root: null                # cache of generated towns; null: $PUREACL_DATA/demo or ./data/demo

@@ -299,7 +299,8 @@ def train(conf: Mapping[str, Any], hooks: TrainHooks, resume: str | Path | None 
     random.seed(int(t["seed"]))
     np.random.seed(int(t["seed"]))
     core = hooks.build_model(conf["model"]).to(device)
-    optim = torch.optim.Adam(core.parameters(), lr=conf["optim"]["lr"], weight_decay=conf["optim"]["weight_decay"])
+    optim = torch.optim.Adam(core.parameters(), lr=float(conf["optim"]["lr"]),
+                             weight_decay=float(conf["optim"]["weight_decay"]))
     sched = torch.optim.lr_scheduler.LambdaLR(optim, lambda s: lr_factor(s, conf["optim"], t["max_steps"]))
     step, elapsed = 0, 0.0
 
