@@ -14,7 +14,7 @@ Stages (each printed with its wall time):
    batch smoother of :mod:`fusion.smoother` over the service's journal) against the ground truth;
 5. **report**: one self-contained HTML page (:mod:`pureacl.report`) in ``--out``.
 
-Public API: :data:`DEFAULT_CONF`, :data:`TINY`, :func:`build_conf`, :func:`run_demo`.
+Public API: :data:`DEFAULT_CONF`, :data:`TINY`, :func:`build_conf`, :func:`run_demo`, :class:`DemoError`.
 """
 
 from __future__ import annotations
