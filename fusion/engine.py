@@ -70,6 +70,9 @@ default_conf: dict = {
     # re-initialise after this many gate rejections in a row (PureACL; GPS alone needs a longer streak,
     # since a GPS bias must not override good PureACL fixes; an accepted PureACL result resets both)
     "kidnap": {"consecutive": 20, "min_time_s": 2.0, "consecutive_gps": 50, "min_time_gps_s": 10.0},
+    # offline smoothing (batch_problem): odometry links two segments unless the link fails this chi-square gate
+    # (a true discontinuity, kidnap or sensor jump, is tens of sigmas; a spurious re-initialisation is not)
+    "link_prob": 0.9999,
 }
 
 
@@ -115,6 +118,8 @@ class FusionEngine:
         self._log: list[dict] = [] if self.conf["record"] else None
         self._frozen: dict[int, np.ndarray] = {}   # final estimates of frames that left the solver
         self._rejected: deque[_Meas] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
+        self._closed: list[tuple[int, gtsam.NonlinearFactorGraph, list[str]]] = []   # earlier segments (full)
+        self._accepted_ids: set[tuple[str, int, float]] = set()   # accepted measurements (full, for re-gating)
         self._thr = {"visual": float(chi2.ppf(self.conf["visual"]["gate_prob"], 3)),
                      "gps": float(chi2.ppf(self.conf["gps"]["gate_prob"], 2))}
         self._reset_segment(0)
@@ -122,6 +127,8 @@ class FusionEngine:
 
     # segments ------------------------------------------------------------------------------
     def _reset_segment(self, start: int) -> None:
+        if self._keeps_graph() and getattr(self, "initialized", False):
+            self._closed.append((self.seg_start, self._graph, self._graph_kinds))   # for whole-log smoothing
         self.seg_start = start
         self.initialized = False
         self.backend = Backend(self.conf)
@@ -250,6 +257,8 @@ class FusionEngine:
         graph = gtsam.NonlinearFactorGraph()
         graph.add(self._factor(m))
         self._push(graph, [m.kind])
+        if self._keeps_graph():
+            self._accepted_ids.add((m.kind, m.key, m.stamp))
         self.backend.update(graph, gtsam.Values(), {})
         return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp)
 
@@ -267,8 +276,11 @@ class FusionEngine:
             return F.visual_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
         return F.gps_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
 
+    def _keeps_graph(self) -> bool:
+        return self.conf["store_graph"] and self.conf["mode"] == "full"
+
     def _push(self, graph: gtsam.NonlinearFactorGraph, kinds: list[str]) -> None:
-        if self.conf["store_graph"] and self.conf["mode"] == "full":
+        if self._keeps_graph():
             self._graph.push_back(graph)
             self._graph_kinds.extend(kinds)
 
@@ -523,9 +535,10 @@ class FusionEngine:
         return out
 
     def rejected(self) -> list[dict]:
-        """Every gate rejection (kind, key, stamp, measurement) for reporting or offline re-gating."""
-        return [{"kind": m.kind, "key": m.key, "stamp": m.stamp, "z": _zlist(m.z), "cov": m.cov.tolist()}
-                for m in self._rejected]
+        """Every gate rejection (kind, key, stamp, measurement) for reporting or offline re-gating;
+        ``accepted_later`` (full mode) marks one a later segment accepted (a re-initialisation's streak)."""
+        return [{"kind": m.kind, "key": m.key, "stamp": m.stamp, "z": _zlist(m.z), "cov": m.cov.tolist(),
+                 "accepted_later": (m.kind, m.key, m.stamp) in self._accepted_ids} for m in self._rejected]
 
     def to_log(self) -> list[dict]:
         if self._log is None:
@@ -549,13 +562,78 @@ class FusionEngine:
         return g
 
     def smooth(self, max_iterations: int = 100) -> dict[int, Pose2]:
-        """Deterministic batch Levenberg-Marquardt over every stored factor (full mode)."""
-        if self.conf["mode"] != "full" or not self.conf["store_graph"]:
+        """Deterministic batch Levenberg-Marquardt over every stored factor of every segment (full mode):
+        one estimate per frame of the drive, re-initialisations included (see :meth:`batch_problem`)."""
+        if not self._keeps_graph():
             raise RuntimeError("smooth() needs mode='full' and store_graph=True")
-        if not self.initialized:
+        if not self.initialized and not self._closed:
             return {}
-        values = batch_optimize(self.graph(), self.backend.all_estimates(), max_iterations)
-        return {k: from_gtsam(values.atPose2(frame_key(k))) for k in range(self.seg_start, self._last_key + 1)}
+        graph, initial, keys = self.batch_problem()
+        values = batch_optimize(graph, initial, max_iterations)
+        return {k: from_gtsam(values.atPose2(frame_key(k))) for k in keys}
+
+    def batch_problem(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, list[int]]:
+        """(graph, initial values, frame keys) of the whole drive for offline smoothing (full mode).
+
+        Every segment (a re-initialisation starts one) contributes its stored factors on its own frames;
+        odometry links consecutive segments into one graph unless the link is inconsistent with both
+        segments' estimates (a true discontinuity: a kidnapped vehicle or a jump of the absolute sensor),
+        in which case the segments are solved side by side, each from its own measurements. A trailing
+        segment that never initialised hangs off the previous one by odometry.
+        """
+        if not self._keeps_graph():
+            raise RuntimeError("batch_problem() needs mode='full' and store_graph=True")
+        segs = list(self._closed) + ([(self.seg_start, self._graph, self._graph_kinds)] if self.initialized else [])
+        if not segs:
+            raise RuntimeError("the log never initialised the engine (no absolute measurements)")
+        n = len(self.stamps)
+        ends = [s for s, _, _ in segs[1:]] + [self.seg_start if not self.initialized else n]
+        graph, starts = gtsam.NonlinearFactorGraph(), []
+        for (start, g, kinds), end in zip(segs, ends):
+            if start < end:                       # a re-initialisation at a segment's own start empties it
+                graph.push_back(_segment_factors(g, kinds, start, end, self.conf["startup"]["min_fixes"]))
+                starts.append(start)
+        initial = self._initial_values()
+        for k in range(ends[-1], n):              # uninitialised tail: odometry from the last segment
+            graph.add(F.between_factor(k - 1, k, *self._between[k]))
+        junctions = starts[1:]
+        if junctions:
+            values = batch_optimize(graph, initial)
+            for k in self._consistent_junctions(graph, values, junctions):
+                graph.add(F.between_factor(k - 1, k, *self._between[k]))
+        return graph, initial, list(range(n))
+
+    def _initial_values(self) -> gtsam.Values:
+        """Online estimates (frozen earlier segments + the current one); odometry where there is none."""
+        stamps, traj = self.trajectory()
+        rows = {self._nearest(t): r for t, r in zip(stamps, traj)}
+        values = gtsam.Values()
+        for k in range(len(self.stamps)):
+            if k in rows:
+                p = gtsam.Pose2(*rows[k])
+            else:
+                p = values.atPose2(frame_key(k - 1)).compose(self._between[k][0])
+            values.insert(frame_key(k), p)
+        return values
+
+    def _consistent_junctions(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
+                              junctions: list[int]) -> list[int]:
+        """Segment starts whose odometry link agrees with the separately smoothed segments (chi-square gate)."""
+        try:
+            marg = gtsam.Marginals(graph, values)
+        except RuntimeError:
+            marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
+        out = []
+        for k in junctions:
+            delta, Q = self._between[k]
+            x0, x1 = values.atPose2(frame_key(k - 1)), values.atPose2(frame_key(k))
+            A = F.Ad_inv(delta)
+            P_pred = A @ marg.marginalCovariance(frame_key(k - 1)) @ A.T + Q
+            e, S = F.visual_innovation(x0.compose(delta), P_pred, x1,
+                                       cov_body_to_map(marg.marginalCovariance(frame_key(k)), x1.theta()))
+            if F.mahalanobis2(e, S) <= chi2.ppf(self.conf["link_prob"], 3):
+                out.append(k)
+        return out
 
 
 def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100
@@ -570,6 +648,21 @@ def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max
     except RuntimeError:
         params.setLinearSolverType("MULTIFRONTAL_QR")
         return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+
+
+def _segment_factors(graph: gtsam.NonlinearFactorGraph, kinds: list[str], start: int, end: int, min_fixes: int
+                     ) -> gtsam.NonlinearFactorGraph:
+    """Factors of one segment on its frames ``start <= k < end`` (a later segment owns the rest); its start-up
+    prior only when no absolute measurement pins it down (a PureACL result or ``min_fixes`` GPS fixes)."""
+    keep = [i for i in range(len(kinds))
+            if all(start <= gtsam.Symbol(key).index() < end for key in graph.at(i).keys())]
+    n_gps = sum(kinds[i] == "gps" for i in keep)
+    absolute = any(kinds[i] == "visual" for i in keep) or n_gps >= min_fixes
+    out = gtsam.NonlinearFactorGraph()
+    for i in keep:
+        if kinds[i] != "startup" or not absolute:
+            out.add(graph.at(i))
+    return out
 
 
 def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:

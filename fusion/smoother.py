@@ -1,7 +1,8 @@
 """Offline smoothing of a measurement log (docs/CONTRACTS.md "Measurement log") and trajectory files.
 
 ``smooth_log`` replays the log through a full-mode :class:`FusionEngine` (for gating and
-initial values), runs batch Levenberg-Marquardt over the whole graph, then re-gates the
+initial values), runs batch Levenberg-Marquardt over the whole graph of *every* frame (segments
+after a re-initialisation included: :meth:`FusionEngine.batch_problem`), then re-gates the
 measurements the online gate rejected against the *smoothed* marginals (which see the
 future) and re-solves with the ones that now pass.
 """
@@ -71,10 +72,8 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
     """
     conf = {**(conf or {}), "mode": "full", "store_graph": True, "record": False}
     eng = replay(records, origin, conf)
-    if not eng.initialized:
-        raise RuntimeError("the log never initialised the engine (no absolute measurements)")
-    graph = eng.graph()
-    values = batch_optimize(graph, eng.backend.all_estimates())
+    graph, values, keys = eng.batch_problem()     # every frame, segments linked where odometry agrees
+    values = batch_optimize(graph, values)
     readmitted = 0
     if regate and eng.rejected():
         added = _regate(eng, graph, values)
@@ -82,26 +81,26 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
         if readmitted:
             graph.push_back(added)
             values = batch_optimize(graph, values)
-    keys = range(eng.seg_start, len(eng.stamps))
-    keys = [k for k in keys if values.exists(frame_key(k))]
     poses = np.array([[values.atPose2(frame_key(k)).x(), values.atPose2(frame_key(k)).y(),
-                       values.atPose2(frame_key(k)).theta()] for k in keys])
+                       values.atPose2(frame_key(k)).theta()] for k in keys]).reshape(-1, 3)
     info = {"frames": len(keys), "factors": int(graph.size()), "readmitted": int(readmitted),
             "online_stats": eng.stats()}
     return np.array([eng.stamps[k] for k in keys]), poses, info
 
 
 def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-    """Factors for online-rejected measurements that pass the gate against the smoothed marginals."""
+    """Factors for online-rejected measurements that pass the gate against the smoothed marginals
+    (each measurement once; those a later segment accepted online are already in the graph)."""
     try:
         marg = gtsam.Marginals(graph, values)
     except RuntimeError:
         marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
-    out = gtsam.NonlinearFactorGraph()
+    out, seen = gtsam.NonlinearFactorGraph(), set()
     for r in eng.rejected():
-        k = r["key"]
-        if k < eng.seg_start or not values.exists(frame_key(k)):
+        k, ident = r["key"], (r["kind"], r["key"], r["stamp"])
+        if r["accepted_later"] or ident in seen or not values.exists(frame_key(k)):
             continue
+        seen.add(ident)
         x, P = values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k))
         sub = eng.conf[r["kind"]]
         cov = np.asarray(r["cov"])

@@ -79,6 +79,7 @@ class VehicleProcessor:
         self.visual_every = max(1, int(visual_every))
         self.engine_factory = engine_factory
         self.pending: list[Output] = []  # outputs recovered by a rebuild, published by the caller
+        self.frame_errors: list[BadInput] = []  # localizer errors of fused frames (pop_errors)
         self._key_map: dict[int, int] = {}  # journaled frame key -> engine key (differ only after a rebuild gap)
         self.last_localize_ms = 0.0
         self.n_frames = 0  # frames added to the engine (journaled ones included)
@@ -159,7 +160,11 @@ class VehicleProcessor:
         self._guarded(self._on_gps, m)
 
     def on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
-        """Localize one camera set at ``stamp``, fuse it and return the messages to publish."""
+        """Localize one camera set at ``stamp``, fuse it and return the messages to publish.
+
+        When PureACL fails for this set (``map_coverage`` off the satellite map, or a localizer exception) the
+        frame is still fused from odometry and GPS and its fused pose returned; the error is queued for
+        :meth:`pop_errors` (counted in ``counters.localize_errors`` and ``frames_without_prior``)."""
         return self._guarded(self._on_camera_set, stamp, images)
 
     def _guarded(self, fn, *args):
@@ -193,17 +198,10 @@ class VehicleProcessor:
     def _on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
         self.clock.check("frame", stamp)
         pred = self.engine.predict(stamp)
-        visual = None
+        visual, T_init = None, None
         if pred is not None and self.n_frames % self.visual_every == 0:
             T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
-            t0 = time.perf_counter()
-            try:
-                visual = self.localizer.localize(images, T_init, stamp)
-            except BadInput:
-                raise  # e.g. map_coverage
-            except Exception as e:  # a localizer failure leaves the engine untouched: no rebuild
-                raise BadInput("internal", f"localizer failed: {type(e).__name__}: {e}") from None
-            self.last_localize_ms = 1e3 * (time.perf_counter() - t0)
+            visual = self._localize(images, T_init, stamp)
         else:
             self.last_localize_ms = 0.0
         key = self.engine.add_frame(stamp)
@@ -230,6 +228,28 @@ class VehicleProcessor:
                 outs.append(fused)
         self._snapshot()
         return outs
+
+    def _localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float):
+        """PureACL at the predicted pose, or None when it fails for this frame (off the map, a localizer
+        error): the error is queued for :meth:`pop_errors` and the frame is still fused (odometry + GPS)."""
+        t0 = time.perf_counter()
+        try:
+            return self.localizer.localize(images, T_init, stamp)
+        except BadInput as e:  # e.g. map_coverage
+            err = e
+        except Exception as e:  # a localizer failure leaves the engine untouched: no rebuild
+            err = BadInput("internal", f"localizer failed: {type(e).__name__}: {e}")
+        finally:
+            self.last_localize_ms = 1e3 * (time.perf_counter() - t0)
+        self.counters["localize_errors"] += 1
+        self.frame_errors.append(err)
+        return None
+
+    def pop_errors(self) -> list[BadInput]:
+        """Per-frame errors (``map_coverage``, ``internal`` localizer failures) of frames that were still
+        fused; the caller publishes them like a raised :class:`BadInput`."""
+        out, self.frame_errors = self.frame_errors, []
+        return out
 
     # outputs ------------------------------------------------------------------------------
     def _claim(self, out: Output) -> bool:

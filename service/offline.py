@@ -60,6 +60,7 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
                 visual += [o.body for o in outs if o.stream == "pose/visual"]
         except BadInput as e:
             errors.append(e.code)
+        errors += [e.code for e in proc.pop_errors()]   # PureACL failures of frames that were still fused
     stamps, poses = engine.trajectory()
     journal.close()
     return {"stamps": np.asarray(stamps), "poses": np.asarray(poses), "fused": fused, "visual": visual,

@@ -187,6 +187,8 @@ class VehicleWorker:
         except P.BadInput as e:
             self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
         finally:
+            for e in self.proc.pop_errors():  # PureACL failed (e.g. map_coverage) but the frame was fused
+                self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
             self.sets_handled += 1
 
     def _decode(self, f: Frame) -> np.ndarray:
