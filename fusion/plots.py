@@ -34,7 +34,7 @@ def _background(ax, drive: Drive, gt: np.ndarray) -> bool:
     lat, lon, _ = drive.origin.from_enu(c[0], c[1], 0.0)
     mpp = span / 1024
     try:
-        img, cam = src.patch(float(lat), float(lon), 1024, mpp, origin=drive.origin)
+        img, cam = src.patch(float(lat), float(lon), 1024, mpp, origin=drive.origin, missing_fill=200)
     except Exception:  # noqa: BLE001  (missing tiles must not break the experiment)
         return False
     ax.imshow(img, extent=[c[0] - span / 2, c[0] + span / 2, c[1] - span / 2, c[1] + span / 2])

@@ -113,12 +113,14 @@ class TileSource:
 
     # patches ----------------------------------------------------------------------------------
     def patch(self, lat: float, lon: float, size_px: int, mpp: float,
-              origin: GeoOrigin | None = None) -> tuple[np.ndarray, OrthoCamera]:
+              origin: GeoOrigin | None = None, missing_fill: int | None = None) -> tuple[np.ndarray, OrthoCamera]:
         """A north-up patch centred on (lat, lon).
 
         Args:
             lat, lon: centre (degrees); size_px: S; mpp: metres per pixel.
             origin: ENU frame the returned camera refers to (default: the patch centre).
+            missing_fill: None (default) raises on missing tiles; a grey value fills them instead
+                (for overview plots, never for the model's input).
         Returns:
             uint8 [S, S, 3] RGB patch and its OrthoCamera (float64) mapping ENU(origin) to pixels.
         Raises:
@@ -129,13 +131,15 @@ class TileSource:
         gx, gy = latlon_to_global_px(plat, plon, self.zoom)
         xs, ys = self._tile_range(gx, gy)
         missing = self._missing(xs, ys)
-        if missing:
+        if missing and missing_fill is None:
             raise MapCoverageError(f"{len(missing)} tile(s) missing at zoom {self.zoom} for a {size_px} px patch "
                                    f"at ({lat:.6f}, {lon:.6f}), e.g. {missing[:4]} in {self.path}")
         mosaic = np.zeros((len(ys) * TILE_SIZE, len(xs) * TILE_SIZE, 3), np.uint8)
         for j, y in enumerate(ys):
             for i, x in enumerate(xs):
-                mosaic[j * TILE_SIZE:(j + 1) * TILE_SIZE, i * TILE_SIZE:(i + 1) * TILE_SIZE] = self.tile(x, y)
+                t = self.tile(x, y)
+                mosaic[j * TILE_SIZE:(j + 1) * TILE_SIZE, i * TILE_SIZE:(i + 1) * TILE_SIZE] = (
+                    missing_fill if t is None else t)
         scale = mpp / mercator_mpp(lat, self.zoom, 1)
         if scale > 1.2:  # low-pass before decimating
             mosaic = cv2.GaussianBlur(mosaic, (0, 0), sigmaX=0.5 * math.sqrt(scale**2 - 1))

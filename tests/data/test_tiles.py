@@ -94,3 +94,13 @@ def test_top_left_raster(tmp_path):
     lat, lon, _ = origin.from_enu(*centre)
     img, pc = TileSource(tmp_path, ZOOM).patch(float(lat), float(lon), 21, cam.mpp.item(), origin=origin)
     assert img[10, 10].min() > 200 and img[10, 1].max() < 60 and img[1, 10].max() < 60
+
+
+def test_missing_fill_for_overview_plots(tiles):
+    """Off-map patches raise by default; with ``missing_fill`` the gap is filled, the map kept."""
+    src = TileSource(tiles[0], ZOOM)
+    far_lat, far_lon = ORIGIN.lat + 0.05, ORIGIN.lon
+    with pytest.raises(MapCoverageError):
+        src.patch(far_lat, far_lon, 64, 0.5)
+    img, _ = src.patch(far_lat, far_lon, 64, 0.5, missing_fill=200)
+    assert (img == 200).all()
