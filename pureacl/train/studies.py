@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 from matplotlib.figure import Figure
+from PIL import Image
 
 from ..config import merge_strict
 from ..data.sample import collate
@@ -264,8 +265,18 @@ def confidence_figure(model: PureACL, dataset, frames: Sequence[int], path: str 
         fig = plot_confidence(res.diagnostics, batch["images"], batch["sat_image"], batch["sat_camera"],
                               pose=res.pose, T_gt=batch["T_gt"], camera_names=batch["camera_names"][0])
         fig.savefig(out, dpi=70)
+        shrink_png(out)
         paths.append(out)
     return paths
+
+
+def shrink_png(path: Path, max_bytes: int = 450_000) -> None:
+    """Re-save a PNG with a 256-colour palette when it is larger than ``max_bytes``."""
+    if path.stat().st_size <= max_bytes:
+        return
+    with Image.open(path) as im:
+        small = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    small.save(path, optimize=True)
 
 
 def to_jsonable(x: Any) -> Any:

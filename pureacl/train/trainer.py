@@ -52,6 +52,7 @@ DEFAULT_TRAIN_CONF: dict[str, Any] = {
         "batch_size": 4,
         "max_steps": 1000,
         "max_minutes": 0.0,         # stop (with a checkpoint) after this wall time, 0 = off
+        "stop_at_step": 0,          # stop (with a checkpoint) at this step without changing the schedule
         "num_workers": 0,
         "seed": 0,
         "log_every": 10,
@@ -349,7 +350,7 @@ def train(conf: Mapping[str, Any], hooks: TrainHooks, resume: str | Path | None 
             if log is not None:
                 log.write({"step": step, "epoch": step / spe, "lr": sched.get_last_lr()[0],
                            "sec_per_step": time.time() - ts, "wall_s": time.time() - t0, **values})
-        out_of_time = _out_of_time(stop_after, t0, info)
+        out_of_time = _out_of_time(stop_after, t0, info) or 0 < int(t["stop_at_step"]) <= step
         if step % int(t["checkpoint_every"]) == 0 or step == int(t["max_steps"]) or out_of_time:
             if info.is_main:
                 _save(out_dir, step, core, optim, sched, conf, hooks, time.time() - t0)

@@ -81,3 +81,15 @@ def test_resume_differs_without_rng_restore(tmp_path, fakes):
     a = torch.load(train(_conf(tmp_path / "a", max_steps=4), fakes.fake_hooks()), weights_only=False)["model"]
     b = torch.load(train(_conf(tmp_path / "b", max_steps=4, seed=1), fakes.fake_hooks()), weights_only=False)["model"]
     assert not torch.equal(a["lin.weight"], b["lin.weight"])
+
+
+def test_stop_at_step_keeps_schedule(tmp_path, fakes):
+    """Stopping at step k of an n-step run, then resuming, equals the uninterrupted n-step run."""
+    ref = torch.load(train(_conf(tmp_path / "ref", max_steps=6), fakes.fake_hooks()), weights_only=False)
+    stopped = train(_conf(tmp_path / "run", max_steps=6, stop_at_step=3), fakes.fake_hooks())
+    assert stopped.name == "checkpoint_0000003.pt"
+    state = torch.load(stopped, weights_only=False)
+    assert state["extra"]["scheduler"]["last_epoch"] == 3
+    final = torch.load(train(_conf(tmp_path / "run", max_steps=6), fakes.fake_hooks()), weights_only=False)
+    for k in ref["model"]:
+        assert torch.equal(ref["model"][k], final["model"][k])
