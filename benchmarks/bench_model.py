@@ -48,8 +48,9 @@ Where the time goes
   `ReducedSystem` (the `grid_sample` about a third), 48 us in the damped solve, 50 us in the loop
   bookkeeping. Cutting D from 32 to 16 at the coarse levels saved only ~10%, so the iteration is
   bound by per-operation overhead, not arithmetic; it roughly doubles from 256 to 1024 points.
-  Under the contention of this run the target is missed by ~1.5x; at an idle core's ~1 us per
-  tensor operation it is about at the target (not measured: the cores were never idle).
+  The target is missed by ~1.45x: on an idle machine (load 0.7, tiny-op gauge 1.23 us) the LM took
+  14.5 ms (CPU = wall), so per-operation overhead, not contention, sets it; fusing the per-iteration
+  ops (a custom kernel or torch.compile) is the way to reach 10 ms.
 - The LM rows run all 3 x 20 iterations (no early stopping); `localize` stops early.
 - Contention: the 2 cores were shared with the other engineers' simulators, training and tests
   (load average above); CPU time inflates too (shared cores and caches). The first, quiet run
