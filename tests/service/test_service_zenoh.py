@@ -167,7 +167,7 @@ def test_vehicles_shard_across_instances(endpoint, client, drive1, make_conf, ru
         assert st["vehicles"][v]["counters"]["frames"] == 40
 
 
-def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, running):
+def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, running, wait_until):
     """rmw_zenoh-style inputs (CDR on ROS key expressions) drive the service; poses go out as ROS messages."""
     import threading
 
@@ -187,7 +187,13 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
     try:
         import cv2
 
-        for ev in events(drive1, max_frames=40):
+        # publish only once the service's ROS subscribers are matched: nothing sent before is lost
+        keys = [ros2.topic_key(7, topics["odom"], ros2.ODOMETRY), ros2.topic_key(7, topics["gps"], ros2.NAVSATFIX),
+                ros2.topic_key(7, topics["images"]["front"], ros2.IMAGE)]
+        pubs = {k: client.declare_publisher(k) for k in keys}
+        assert wait_until(lambda: all(p.matching_status.matching for p in pubs.values()), 20), \
+            "the service never subscribed to its ROS 2 topics"
+        for ev in events(drive1):
             d = ev.data
             if ev.kind == "odom":
                 key = ros2.topic_key(7, topics["odom"], ros2.ODOMETRY)
@@ -201,7 +207,9 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
                 key = ros2.topic_key(7, topics["images"]["front"], ros2.IMAGE)
                 rgb = cv2.cvtColor(cv2.imread(str(d["images"]["front"])), cv2.COLOR_BGR2RGB)
                 buf = ros2.image_to_cdr(ev.stamp, "front_optical", rgb)
-            client.put(key, buf, attachment=ros2.Attachment(1, 0, bytes(16)).encode())
+            pubs[key].put(buf, attachment=ros2.Attachment(1, 0, bytes(16)).encode())
+            if ev.kind not in ("odom", "gps") and done.wait(0.1):
+                break  # paced by an event wait: the pose subscriber's declaration has time to reach the service
         assert done.wait(20), "no PoseWithCovarianceStamped from ROS 2 inputs"
     finally:
         sub.undeclare()
