@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from benchmarks.docs import replace_section
 from pureacl.geometry import (
     Camera,
     OrthoCamera,
@@ -190,14 +191,7 @@ def learning_check(steps: int) -> str:
 
 
 def write_section(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    start = doc.find("\n## Model ")
-    if start < 0:
-        doc = doc.rstrip("\n") + "\n\n" + text
-    else:
-        end = doc.find("\n## ", start + 1)
-        doc = doc[:start + 1] + text + (doc[end:] if end >= 0 else "")
-    DOC.write_text(doc)
+    replace_section("## Model ", text, DOC)
 
 
 def main() -> None:

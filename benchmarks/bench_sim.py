@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks.docs import replace_section
 from pureacl.sim.config import DEFAULT_CONF
 from pureacl.sim.generate import TownAssets, drive_motion, plan_drives
 from pureacl.sim.raycast import GroundRenderer
@@ -69,14 +70,7 @@ def dataset_times() -> list[str]:
 
 
 def write_section(text: str) -> None:
-    doc = DOC.read_text() if DOC.exists() else "# Benchmarks\n"
-    start = doc.find("\n## Simulator\n")
-    if start < 0:
-        doc = doc.rstrip("\n") + "\n\n" + text
-    else:
-        end = doc.find("\n## ", start + 1)
-        doc = doc[:start + 1] + text + (doc[end:] if end >= 0 else "")
-    DOC.write_text(doc)
+    replace_section("## Simulator\n", text, DOC)
 
 
 def main() -> None:
