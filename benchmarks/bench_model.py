@@ -41,21 +41,28 @@ NOTES = """\
 Where the time goes
 - Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
   patch). Its cost scales with `backbone.encoder_channels` and the input sizes.
-- LM (target 3 x 20 iterations <= 10 ms): one iteration is one `grid_sample` of the stacked
-  satellite maps (features, their central differences and the weight V*O: 3D+1 channels) at the
-  P projected points, a per-point Gram matrix of (r, dF/du, dF/dv), one batched matmul that yields
-  the reduced 3x3 H and g (`ReducedSystem`), then `cholesky_ex` + `cholesky_solve`: about 30
-  tensor operations. Instrumented under load (tiny-op gauge 1.8 us): 190 us per iteration in
-  `ReducedSystem` (the `grid_sample` about a third), 48 us in the damped solve, 50 us in the loop
-  bookkeeping. Cutting D from 32 to 16 at the coarse levels saved only ~10%, so the iteration is
-  bound by per-operation overhead, not arithmetic; it roughly doubles from 256 to 1024 points.
-  The target is missed by ~1.45x: on an idle machine (load 0.7, tiny-op gauge 1.23 us) the LM took
-  14.5 ms (CPU = wall), so per-operation overhead, not contention, sets it; fusing the per-iteration
-  ops (a custom kernel or torch.compile) is the way to reach 10 ms.
+- LM (target 3 x 20 iterations <= 10 ms, met on an idle core, with little margin): one
+  iteration is one `grid_sample` of the stacked satellite maps (features, their central
+  differences and the weight V*O: 3D+1 channels) at the P projected points, a per-point Gram
+  matrix of (r, dF/du, dF/dv), one batched matmul and one `addmm` that yield the damped reduced
+  3x3 system and -g (`ReducedSystem.step_system`), then `cholesky_ex` + `cholesky_solve`: about
+  35 tensor operations, ~160 us per iteration at 256 points. Measured per iteration on an idle
+  core (tiny-op gauge 1.1 us): `step_system` ~100 us (`grid_sample` ~23 us, the Gram matrix
+  ~11 us, ~25 small ops of 1-5 us each), `lm_solve` 12 us, the step mask and update 6 us, the
+  rest Python. It is bound by per-operation overhead, not arithmetic (it grows ~1.8x from 256 to
+  1024 points). What brought it from 14.5 ms to under 10 ms: running inference under
+  `torch.inference_mode` instead of `no_grad` (-20 %: no autograd bookkeeping per op), and fewer
+  ops per iteration (the rotation as one `addcmul`, 6 instead of 7 point monomials, the damping
+  `H + lam diag(H) + eps I` and the sign of g folded into the reduction matrix, no host
+  synchronisation per iteration when no gradient is recorded). Tried and dropped:
+  `torch.compile` of the iteration (14.3 ms against 10.2 ms eager, after a 41-s compile: guards
+  and graph breaks around `cholesky_ex` cost more than the fused kernels save), calling the aten
+  `grid_sampler` directly (no difference), a gather-based bilinear sampler (3-4x slower than
+  `grid_sample`). Further gains need a fused kernel for the whole iteration.
 - The LM rows run all 3 x 20 iterations (no early stopping); `localize` stops early.
-- Contention: the 2 cores were shared with the other engineers' simulators, training and tests
-  (load average above); CPU time inflates too (shared cores and caches). The first, quiet run
-  (load 0.6, before the fast LM path) had the whole 1-camera frame at 85-90 ms wall.
+- Contention: the two vCPUs behave like one physical core (a job on one slows tiny ops on the
+  other by ~1.7x), so the benchmark must run with nothing else on the machine; the tiny-op gauge
+  above says how quiet it was.
 """
 LOCALIZE_KEYS = ("images", "cameras", "T_cam2body", "sat_image", "sat_camera", "T_init")
 RIGS = {"front (1 x 320x96)": (1, 320, 96), "surround (4 x 192x128)": (4, 192, 128)}
@@ -96,7 +103,7 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
     _, N, _, H, W = images.shape
     o = model.conf["optimizer"]
     out = {}
-    with torch.no_grad():
+    with torch.inference_mode():  # as `localize`
         grd, sat = model.extract(images, cams, Tc, sat_image, sat_cam, T_init)
         out["features (SAFCE, ground + satellite)"] = best_of(
             lambda: model.extract(images, cams, Tc, sat_image, sat_cam, T_init), repeats)
@@ -208,7 +215,7 @@ def main() -> None:
     load = os.getloadavg()[0]
     lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
              f"{args.threads} thread(s), best / median of {args.repeats} repeats, best of {args.runs} runs, ms; "
-             f"load average {load:.1f} at the start (other engineers' jobs share the 2 cores)",
+             f"load average {load:.1f} at the start",
              f"- parameters: {num_parameters(model):,} (default config, `pureacl/configs/model_cpu.yaml`)", ""]
     for name, (N, W, H) in RIGS.items():
         runs = [bench_rig(model, make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]

@@ -50,7 +50,7 @@ def diagnostics_of(pred: dict[str, Any], B: int, N: int) -> dict[str, Any]:
     }
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: Pose3, sat_image: torch.Tensor,
              sat_camera: OrthoCamera, T_init: Pose2, diagnostics: bool = False) -> LocalizationResult:
     """Localize ground views against a satellite patch (inference mode, early stopping).

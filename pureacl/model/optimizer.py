@@ -151,36 +151,47 @@ def damping_matrix(lam: torch.Tensor | float, dtype=None, device=None) -> torch.
 
 
 def lm_step(H: torch.Tensor, g: torch.Tensor, lam: torch.Tensor | float | None = None,
-            damping: torch.Tensor | None = None, eps_eye: torch.Tensor | None = None
-            ) -> tuple[torch.Tensor, torch.Tensor]:
+            damping: torch.Tensor | None = None, eps_eye: torch.Tensor | None = None,
+            sanitize: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """Damped step ``delta = -(H + lam diag(H))^-1 g`` -> ``delta [B, 3]``, ``ok [B]`` (factorised).
 
     ``damping`` (from :func:`damping_matrix`) and ``eps_eye`` (``EPS_EYE`` in H's dtype) may be
-    passed instead of ``lam`` to save work in loops.
+    passed instead of ``lam`` to save work in loops. ``sanitize``: see :func:`lm_solve`.
     """
     if damping is None:
         damping = damping_matrix(lam, H.dtype, H.device)
     Hd = torch.addcmul(EPS_EYE.to(H) if eps_eye is None else eps_eye, H, damping)
+    return lm_solve(Hd, -g, sanitize)
+
+
+def lm_solve(Hd: torch.Tensor, minus_g: torch.Tensor, sanitize: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """``delta = Hd^-1 (-g)`` for damped ``Hd [B, 3, 3]`` by ``cholesky_ex`` -> ``delta [B, 3]``, ``ok [B]``.
+
+    With ``sanitize`` the samples whose factorisation failed get ``delta = 0`` (finite values and
+    gradients); without it their ``delta`` is undefined (possibly NaN) and the caller must mask
+    them with ``ok``, which saves a host synchronisation per call (the LM loop does this when no
+    gradient is recorded).
+    """
     L, info = torch.linalg.cholesky_ex(Hd)
     ok = info == 0
-    if not bool(ok.all()):
-        eye = torch.eye(3, dtype=H.dtype, device=H.device)
-        L, _ = torch.linalg.cholesky_ex(torch.where(ok[:, None, None], Hd, eye.expand_as(H)))
-        g = torch.where(ok[:, None], g, torch.zeros_like(g))
-    return -torch.cholesky_solve(g.unsqueeze(-1), L).squeeze(-1), ok
+    if sanitize and not bool(ok.all()):
+        eye = torch.eye(3, dtype=Hd.dtype, device=Hd.device)
+        L, _ = torch.linalg.cholesky_ex(torch.where(ok[:, None, None], Hd, eye.expand_as(Hd)))
+        minus_g = torch.where(ok[:, None], minus_g, torch.zeros_like(minus_g))
+    return torch.cholesky_solve(minus_g.unsqueeze(-1), L).squeeze(-1), ok
 
 
 def _reduction_matrix() -> torch.Tensor:
-    """``[63, 12]`` map from the point sums ``Q[i, j]`` to the 9 entries of ``H / a^2`` and 3 of ``g / a``.
+    """``[54, 12]`` map from the point sums ``Q[i, j]`` to the 9 entries of ``H / a^2`` and 3 of ``g / a``.
 
     ``i`` indexes the Gram matrix of (r, G_u, G_v) (0: r.r, 1: G_u.r, 2: G_v.r, 4: G_u.G_u,
-    5: G_u.G_v, 8: G_v.G_v) and ``j`` the monomials (1, dE, dN, dE^2, dE dN, dN dE, dN^2) of the
+    5: G_u.G_v, 8: G_v.G_v) and ``j`` the monomials (1, dE, dN, dE^2, dE dN, dN^2) of the
     point's map offset from the body origin.
     """
-    M = torch.zeros(9, 7, 12, dtype=torch.float64)
+    M = torch.zeros(9, 6, 12, dtype=torch.float64)
     terms = {  # output index -> [(i, j, coefficient)]
         0: [(4, 0, 1)], 1: [(5, 0, -1)], 2: [(4, 2, -1), (5, 1, -1)],
-        4: [(8, 0, 1)], 5: [(5, 2, 1), (8, 1, 1)], 8: [(4, 6, 1), (5, 4, 2), (8, 3, 1)],
+        4: [(8, 0, 1)], 5: [(5, 2, 1), (8, 1, 1)], 8: [(4, 5, 1), (5, 4, 2), (8, 3, 1)],
         9: [(1, 0, 1)], 10: [(2, 0, -1)], 11: [(1, 2, -1), (2, 1, -1)],
     }
     for k, lst in terms.items():
@@ -188,7 +199,7 @@ def _reduction_matrix() -> torch.Tensor:
             M[i, j, k] = c
     for a, b in ((3, 1), (6, 2), (7, 5)):  # symmetric entries of H
         M[..., a] = M[..., b]
-    return M.reshape(63, 12)
+    return M.reshape(54, 12)
 
 
 REDUCTION = _reduction_matrix()
@@ -205,7 +216,8 @@ class ReducedSystem:
     batched matmul. An iteration is one ``grid_sample`` and about 25 tensor operations.
     """
 
-    def __init__(self, problem: LevelProblem, robust: str, robust_scale: float):
+    def __init__(self, problem: LevelProblem, robust: str, robust_scale: float,
+                 damping: torch.Tensor | float | None = None):
         sat = problem.sat
         if sat.grad_mode != "central":
             raise ValueError("ReducedSystem needs grad_mode='central'")
@@ -214,37 +226,60 @@ class ReducedSystem:
         p = problem.p3D_body
         B, P, D = p.shape[0], p.shape[1], sat.dim
         self.p_plane = torch.stack([p[..., 0], -p[..., 1]], -1)  # planar body frame (forward, left)
+        self.p_perp = torch.stack([p[..., 1], p[..., 0]], -1)  # the plane point turned by +90 deg
         f = problem.f_grd.transpose(1, 2)
         self.f = torch.cat([f, torch.zeros_like(f), torch.zeros_like(f)], 1)  # subtract from (F, G_u, G_v)
-        self.wg = problem.w_grd * problem.valid
+        self.c2 = robust_scale**2 if robust == "cauchy" else None
+        # point weight times c^2: W = w rho'(s) = w c^2 / (c^2 + s) for Cauchy
+        self.wg = problem.w_grd * problem.valid * (self.c2 or 1.0)
         cam = sat.camera.data
         size = cam[:, 0:2]
         gs = 2.0 / (size - 1).clamp(min=1)  # pixel -> grid_sample coordinates
         a = 1.0 / cam[:, 2:3]
         self.k = torch.stack([a[:, 0] * gs[:, 0], -a[:, 0] * gs[:, 1]], -1).unsqueeze(1)  # [B, 1, 2]
-        self.off = cam[:, 3:5] * gs - 1 - cam[:, 5:7] * self.k[:, 0]  # grid = (t + d) * k + off
+        self.off = (cam[:, 3:5] * gs - 1 - cam[:, 5:7] * self.k[:, 0]).unsqueeze(1)  # grid = (t + d) * k + off
         self.ones = torch.ones(B, P, 1, dtype=p.dtype, device=p.device)
         self.scale = torch.cat([(a * a).expand(B, 9), a.expand(B, 3)], -1)
         self.R = REDUCTION.to(p)
+        if damping is not None:  # step_system: H + lam diag(H) + eps I and -g straight from the reduction
+            lam = torch.as_tensor(damping, dtype=p.dtype, device=p.device).reshape(())
+            one = torch.ones((), dtype=p.dtype, device=p.device)
+            col = torch.stack([1 + lam, one, one, one, 1 + lam, one, one, one, 1 + lam, -one, -one, -one])
+            self.R_step = self.R * col
+            self.bias = torch.tensor([DIAG_EPS, 0, 0, 0, DIAG_EPS, 0, 0, 0, DIAG_EPS, 0, 0, 0],
+                                     dtype=p.dtype, device=p.device)
+        self.quarter = torch.tensor([0.0, torch.pi / 2], dtype=p.dtype, device=p.device)
+        self.quad = (torch.tensor([0, 0, 1], device=p.device), torch.tensor([0, 1, 1], device=p.device))
         self.maps, self.D, self.B = sat.maps, D, B
-        self.inv_c2 = 1.0 / robust_scale**2 if robust == "cauchy" else 0.0
 
-    def __call__(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``T [B, 3]`` -> gradient ``g [B, 3]``, Hessian ``H [B, 3, 3]``, contributing points ``[B]``."""
+    def _sums(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``T [B, 3]`` -> point sums ``Q [B, 54]`` and the number of contributing points ``[B]``."""
         B, D = self.B, self.D
-        c, s = torch.cos(T[:, 2]), torch.sin(T[:, 2])
-        RT = torch.stack([c, s, -s, c], -1).view(B, 2, 2)
-        d = torch.bmm(self.p_plane, RT)  # [B, P, 2] (dE, dN)
-        grid = torch.addcmul(torch.addcmul(self.off, T[:, :2], self.k[:, 0]).unsqueeze(1), d, self.k)
+        cs = torch.cos(T[:, 2:] - self.quarter).unsqueeze(1)  # [B, 1, 2] (cos, sin)
+        d = torch.addcmul(self.p_plane * cs[..., :1], self.p_perp, cs[..., 1:])  # [B, P, 2] (dE, dN)
+        grid = torch.addcmul(torch.addcmul(self.off, T[:, None, :2], self.k), d, self.k)
         smp = F.grid_sample(self.maps, grid.unsqueeze(2), mode="bilinear", padding_mode="zeros",
                             align_corners=True)[..., 0]
         Y = (smp[:, :3 * D] - self.f).view(B, 3, D, -1)  # r, G_u, G_v
         gram = (Y.unsqueeze(1) * Y.unsqueeze(2)).sum(3).view(B, 9, -1)
-        w = smp[:, 3 * D] * self.wg
-        W = w / (gram[:, 0] * self.inv_c2 + 1)  # times the Cauchy weight rho'(|r|^2)
-        mono = torch.cat([self.ones, d, (d.unsqueeze(-1) * d.unsqueeze(-2)).view(B, -1, 4)], -1)  # [B, P, 7]
-        out = torch.bmm(gram * W.unsqueeze(1), mono).view(B, 63) @ self.R * self.scale
-        return out[:, 9:], out[:, :9].view(B, 3, 3), (w > 0).sum(-1)
+        w = smp[:, 3 * D] * self.wg  # w (l2) or w c^2 (Cauchy), >= 0
+        W = w if self.c2 is None else w / (gram[:, 0] + self.c2)  # times rho'(|r|^2)
+        quad = d.index_select(-1, self.quad[0]) * d.index_select(-1, self.quad[1])  # dE^2, dE dN, dN^2
+        mono = torch.cat([self.ones, d, quad], -1)  # [B, P, 6]
+        return torch.bmm(gram * W.unsqueeze(1), mono).view(B, 54), torch.count_nonzero(w, -1)
+
+    def __call__(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``T [B, 3]`` -> gradient ``g [B, 3]``, Hessian ``H [B, 3, 3]``, contributing points ``[B]``."""
+        Q, n = self._sums(T)
+        out = Q @ self.R * self.scale
+        return out[:, 9:], out[:, :9].view(self.B, 3, 3), n
+
+    def step_system(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``T [B, 3]`` -> ``-g [B, 3]``, damped ``H + lam diag(H) + eps I [B, 3, 3]`` (the ``damping`` given
+        at construction) and the contributing points ``[B]``: the inputs of :func:`lm_solve`."""
+        Q, n = self._sums(T)
+        out = torch.addmm(self.bias, Q, self.R_step) * self.scale
+        return out[:, 9:], out[:, :9].view(self.B, 3, 3), n
 
 
 @dataclass
@@ -273,23 +308,27 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
     """
     B = T.shape[0]
     active = torch.ones(B, dtype=torch.bool, device=T.device)
-    its = torch.zeros(B, dtype=torch.long, device=T.device)
     converged = torch.zeros_like(active)
+    steps = []
+    sanitize = torch.is_grad_enabled()  # without gradients, failed samples are masked by torch.where
     damping, eps_eye = damping_matrix(lam, T.dtype, T.device), EPS_EYE.to(T)
-    fast = ReducedSystem(problem, st.robust, st.robust_scale) \
+    fast = ReducedSystem(problem, st.robust, st.robust_scale, damping=lam) \
         if problem.sat.grad_mode == "central" and st.robust in ("cauchy", "l2") else None
     for i in range(iterations):
         if fast is not None:
-            g, H, n = fast(T)
+            minus_g, Hd, n = fast.step_system(T)
+            delta, ok = lm_solve(Hd, minus_g, sanitize)
         else:
             r, J, w = residuals(problem, T)
             _, drho = robust_cost((r**2).sum(-1), st.robust, st.robust_scale)
             g, H = normal_equations(r, J, w * drho)
             n = (w > 0).sum(-1)
-        delta, ok = lm_step(H, g, damping=damping, eps_eye=eps_eye)
-        step = ok & (n >= st.min_points) & active
-        T = torch.addcmul(T, delta, step.unsqueeze(1).to(T.dtype))
-        its = its + step
+            delta, ok = lm_step(H, g, damping=damping, eps_eye=eps_eye, sanitize=sanitize)
+        step = ok & (n >= st.min_points)
+        if st.early_stop:
+            step = step & active
+        T = torch.where(step.unsqueeze(1), T + delta, T)
+        steps.append(step)
         if hook is not None:
             hook(i, T)
         if st.early_stop or i == iterations - 1:
@@ -299,6 +338,7 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
                 active = step & ~small
                 if not bool(active.any()):
                     break
+    its = torch.stack(steps).sum(0) if steps else torch.zeros(B, dtype=torch.long, device=T.device)
     return T, its, converged
 
 

@@ -125,6 +125,7 @@ def test_gradients_reach_V_and_ground_O_not_satellite_O(build, device):
         assert sat_V[i].O.grad is None or sat_V[i].O.grad.abs().sum() == 0
     assert model.backbone.conf_heads[0].weight.grad.abs().sum() > 0
     assert model.log_damping.grad is not None
+    assert torch.isfinite(model.log_damping.grad).all() and model.log_damping.grad.abs().sum() > 0
 
 
 def test_loss_and_metrics_are_per_sample(build):

@@ -171,3 +171,33 @@ def test_reduced_system_equals_explicit_jacobian_chain(float64, build):
     g2, H2, n = ReducedSystem(prob, "cauchy", 0.25)(T)
     assert torch.allclose(g, g2, rtol=1e-9, atol=1e-12) and torch.allclose(H, H2, rtol=1e-9, atol=1e-12)
     assert torch.equal(n, (w > 0).sum(-1))
+
+
+def test_step_system_is_the_damped_reduced_system(float64, build):
+    from pureacl.model.optimizer import ReducedSystem, lm_solve
+
+    T_gt = torch.tensor([[1.0, -2.0, 0.3], [-0.5, 0.7, -2.2]])
+    prob = build.known_problem(T_gt, sat_cams(2, 4, torch.float64), 12.0)
+    T = T_gt + torch.tensor([[0.37, -0.21, 0.05], [-3.0, 2.0, -0.2]])
+    lam = 0.03
+    g, H, n = ReducedSystem(prob, "cauchy", 0.25)(T)
+    minus_g, Hd, n2 = ReducedSystem(prob, "cauchy", 0.25, damping=lam).step_system(T)
+    scale = (1.0 / prob.sat.camera.data[:, 2]) ** 2  # the eps I is added before the 1/mpp^2 scaling
+    expected = H + lam * torch.diag_embed(H.diagonal(dim1=-2, dim2=-1)) + 1e-9 * scale[:, None, None] * torch.eye(3)
+    assert torch.allclose(Hd, expected, rtol=1e-12, atol=1e-15) and torch.equal(minus_g, -g) and torch.equal(n, n2)
+    d1, ok1 = lm_step(H, g, lam)
+    d2, ok2 = lm_solve(Hd, minus_g)
+    assert torch.allclose(d1, d2, rtol=1e-6) and torch.equal(ok1, ok2)
+
+
+def test_failed_factorisation_without_gradients_takes_no_step(build):
+    """Without autograd the loop skips the sanitising sync and masks failed samples instead."""
+    T_gt = torch.zeros(2, 3)
+    prob = build.known_problem(T_gt, sat_cams(2, 4, torch.float32), 20.0)
+    prob.valid[1] = False
+    prob.f_grd[1] = float("nan")  # a broken sample: its system is NaN and cannot be factorised
+    T0 = T_gt + torch.tensor([1.0, 1.0, 0.05])
+    with torch.inference_mode():
+        T, its, _ = optimize_level(prob, T0, 5, 0.01, LMSettings())
+    assert torch.isfinite(T).all() and torch.equal(T[1], T0[1]) and its[1] == 0
+    assert (T[0] - T_gt[0]).abs().max() < (T0[0] - T_gt[0]).abs().max()
