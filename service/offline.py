@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 
 from .config import load_service_config
-from .core import Output, VehicleProcessor
+from .core import Output
 from .drive import events, find_drive
 from .journal import Journal
 from .protocol import BadInput, GpsMsg, Limits, OdomMsg, decode_image
 from .replay import image_payload
-from .server import default_engine_factory, default_localizer_factory
+from .server import build_processor
 from .vehicles import load_vehicle_setup
 
 
@@ -35,11 +35,8 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
     if conf is None:
         conf = load_service_config(update={"vehicles": {vehicle: {"calibration": str(drive_dir / "meta.json")}}})
     setup = load_vehicle_setup(conf["vehicles"][vehicle], conf)
-    engine = (engine_factory or default_engine_factory)(vehicle, setup, conf)
-    localizer = (localizer_factory or default_localizer_factory)(vehicle, setup, conf)
     journal = Journal(":memory:")
-    proc = VehicleProcessor(vehicle, engine, localizer, setup.origin, journal, conf["limits"]["max_future_s"],
-                            conf["localizer"]["every_n"])
+    proc = build_processor(vehicle, setup, conf, journal, localizer_factory, engine_factory)
     limits = Limits(conf["limits"]["max_payload_bytes"], conf["limits"]["max_image_side"])
     fused: list[dict] = []
     visual: list[dict] = []
@@ -61,7 +58,7 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
         except BadInput as e:
             errors.append(e.code)
         errors += [e.code for e in proc.pop_errors()]   # PureACL failures of frames that were still fused
-    stamps, poses = engine.trajectory()
+    stamps, poses = proc.engine.trajectory()
     journal.close()
     return {"stamps": np.asarray(stamps), "poses": np.asarray(poses), "fused": fused, "visual": visual,
             "errors": errors}

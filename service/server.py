@@ -58,6 +58,17 @@ def default_localizer_factory(name: str, setup: VehicleSetup, conf: dict) -> Loc
     return build_model_localizer(setup, conf)
 
 
+def build_processor(name: str, setup: VehicleSetup, conf: dict, journal: Journal,
+                    localizer_factory: LocalizerFactory | None = None,
+                    engine_factory: EngineFactory | None = None) -> VehicleProcessor:
+    """One vehicle's processor (fusion engine, localizer, journal) as the service builds it; the
+    offline reference (:func:`service.offline.process_drive`) uses the same construction."""
+    make_engine = _bind(engine_factory or default_engine_factory, name, setup, conf)
+    return VehicleProcessor(name, make_engine(), (localizer_factory or default_localizer_factory)(name, setup, conf),
+                            setup.origin, journal, conf["limits"]["max_future_s"], conf["localizer"]["every_n"],
+                            make_engine)
+
+
 @dataclass
 class _Item:
     stream: str  # gps | odom | calibration | ros_gps | ros_odom
@@ -244,15 +255,10 @@ class Service:
         self._decls: list = []
         self._ros_pubs: dict[str, tuple[str, int]] = {}
         self.workers: dict[str, VehicleWorker] = {}
-        localizer_factory = localizer_factory or default_localizer_factory
-        engine_factory = engine_factory or default_engine_factory
         self._restored: dict[str, list[Output]] = {}
         for name, vconf in conf["vehicles"].items():
             setup = load_vehicle_setup(vconf, conf)
-            make_engine = _bind(engine_factory, name, setup, conf)
-            proc = VehicleProcessor(name, make_engine(), localizer_factory(name, setup, conf),
-                                    setup.origin, self.journal, conf["limits"]["max_future_s"],
-                                    conf["localizer"]["every_n"], make_engine)
+            proc = build_processor(name, setup, conf, self.journal, localizer_factory, engine_factory)
             self._restored[name] = proc.restore()
             self.workers[name] = VehicleWorker(self, name, proc, setup.rig)
         if conf["ros2"]["enabled"]:

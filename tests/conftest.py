@@ -1,7 +1,11 @@
 """Shared pytest options: the same suite runs on CPU (default) or ``--device cuda``."""
 
+from pathlib import Path
+
 import pytest
 import torch
+
+from pureacl.paths import weights_dir
 
 
 def pytest_addoption(parser):
@@ -14,3 +18,11 @@ def device(request) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         pytest.skip("CUDA requested but not available")
     return torch.device(name)
+
+
+@pytest.fixture(scope="session")
+def shipped_front() -> Path:
+    """The shipped front-camera weights; the repository must carry them (no random stand-in)."""
+    path = weights_dir() / "pureacl_front.pt"
+    assert path.exists(), f"the shipped weights {path} are missing: restore them from git"
+    return path

@@ -11,22 +11,10 @@ import threading
 from pathlib import Path
 
 import pytest
-import torch
 
 from pureacl import cli
 from pureacl.config import ConfigError
 from pureacl.demo import METHODS, build_conf, check_unseen, sim_conf_of
-from pureacl.model import PureACL, save_checkpoint
-from pureacl.paths import weights_dir
-
-
-def _checkpoint(tmp_path: Path) -> Path:
-    """The shipped front weights, or (before they exist) a seeded random model with few LM iterations."""
-    shipped = weights_dir() / "pureacl_front.pt"
-    if shipped.exists():
-        return shipped
-    torch.manual_seed(0)
-    return save_checkpoint(tmp_path / "random_front.pt", PureACL({"optimizer": {"iterations": 3}}))
 
 
 def _children() -> list[int]:
@@ -45,10 +33,10 @@ def _children() -> list[int]:
 
 
 @pytest.mark.slow
-def test_tiny_demo_end_to_end(tmp_path, capsys):
+def test_tiny_demo_end_to_end(tmp_path, capsys, shipped_front):
     before = set(_children())
     out = tmp_path / "out"
-    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(_checkpoint(tmp_path)), "--no-progress",
+    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(shipped_front), "--no-progress",
                    f"data.root={tmp_path / 'towns'}"])
     printed = capsys.readouterr().out
     assert rc == 0, printed
@@ -75,7 +63,7 @@ def test_tiny_demo_end_to_end(tmp_path, capsys):
     assert set(_children()) <= before
     assert not [t.name for t in threading.enumerate() if t.name.startswith("pureacl-") and t.is_alive()]
     # a second run reuses the cached town
-    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(_checkpoint(tmp_path)), "--no-progress",
+    rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(shipped_front), "--no-progress",
                    "--no-report", f"data.root={tmp_path / 'towns'}"])
     assert rc == 0 and "reused town" in capsys.readouterr().out
     assert len(list((tmp_path / "towns").iterdir())) == 1

@@ -7,11 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
-from pureacl.model.api import save_checkpoint
-from pureacl.model.pureacl import PureACL
-from pureacl.paths import data_dir, weights_dir
+from pureacl.paths import data_dir
 from service.drive import find_drive, ground_truth
 from service.echo import PoseCollector, query_json
 from service.offline import process_drive
@@ -38,15 +35,6 @@ def _sim_drive(tmp_path_factory) -> Path:
     return find_drive(root)
 
 
-def _checkpoint(tmp_path: Path) -> Path:
-    """The shipped front-rig weights, or (before training has produced them) a seeded random model."""
-    shipped = weights_dir() / "pureacl_front.pt"
-    if shipped.exists():
-        return shipped
-    torch.manual_seed(0)
-    return save_checkpoint(tmp_path / "random_front.pt", PureACL({"optimizer": {"iterations": 3}}))
-
-
 def _ate(stamps: np.ndarray, poses: np.ndarray, gt_stamps: np.ndarray, gt: np.ndarray) -> float:
     idx = np.searchsorted(gt_stamps, stamps)
     assert np.allclose(gt_stamps[idx], stamps)
@@ -54,10 +42,11 @@ def _ate(stamps: np.ndarray, poses: np.ndarray, gt_stamps: np.ndarray, gt: np.nd
 
 
 @pytest.mark.slow
-def test_replayed_sim_drive_matches_offline(tmp_path, tmp_path_factory, endpoint, client, make_conf, running):
+def test_replayed_sim_drive_matches_offline(tmp_path, tmp_path_factory, endpoint, client, make_conf, running,
+                                           shipped_front):
     drive = _sim_drive(tmp_path_factory)
     n_frames = sum(1 for _ in open(drive / "frames.csv")) - 1
-    conf = make_conf(endpoint, drive, localizer={"kind": "model", "checkpoint": str(_checkpoint(tmp_path)),
+    conf = make_conf(endpoint, drive, localizer={"kind": "model", "checkpoint": str(shipped_front),
                                                  "every_n": EVERY_N, "threads": 2})
     offline = process_drive(drive, conf)
     running(conf)
