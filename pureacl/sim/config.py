@@ -15,6 +15,7 @@ DEFAULT_CONF: dict = {
         "val_frames": 40,  # one validation drive per train town (covariance calibration)
         "same_area_frames": 50,  # one other-time drive per train town (same-area test)
         "offset_seed": 1234,  # frozen test offsets
+        "only": None,  # render only these splits, e.g. [test2]: the same towns and drives as a full run
     },
     "town": {
         "size_m": 400.0,

@@ -97,6 +97,22 @@ def plan_drives(conf: dict) -> list[DriveSpec]:
     return specs
 
 
+def selected_drives(conf: dict) -> list[DriveSpec]:
+    """The drives of :func:`plan_drives` in the splits of ``splits.only`` (all when None).
+
+    The plan is made for the whole dataset first, so a selected drive is the same drive (town,
+    route, season, traffic) as in a full run: e.g. a rig's ``test2`` on another rig's test towns.
+    """
+    only = conf["splits"].get("only")
+    specs = plan_drives(conf)
+    if only is None:
+        return specs
+    unknown = set(only) - set(SPLITS)
+    if unknown:
+        raise ValueError(f"splits.only: unknown split(s) {sorted(unknown)}; choose from {list(SPLITS)}")
+    return [s for s in specs if s.split in only]
+
+
 # --------------------------------------------------------------------------------------------
 class TownAssets:
     """A town with its satellite image and its drive-time scenes (built once, cached)."""
@@ -289,7 +305,12 @@ def _open_writer(root: Path, assets: TownAssets, spec: DriveSpec, rig: Rig):
 
 
 def write_splits(root: Path, conf: dict, specs: list[DriveSpec], rig: Rig) -> None:
-    """KITTI split files (frozen offsets on val/test) or, for the Ford layout, ``splits.yaml``."""
+    """KITTI split files (frozen offsets on val/test) or, for the Ford layout, ``splits.yaml``.
+
+    ``specs`` is the whole plan; only the splits of ``splits.only`` are written, with the same
+    frozen offsets as in a full run (the offset generator runs over every split in order).
+    """
+    only = conf["splits"].get("only")
     rng = np.random.default_rng(conf["splits"]["offset_seed"])
     by_split = {s: [d for d in specs if d.split == s] for s in SPLITS}
     if rig.name == "front":
@@ -301,10 +322,11 @@ def write_splits(root: Path, conf: dict, specs: list[DriveSpec], rig: Rig) -> No
                     if split != "train":
                         name += " " + " ".join(f"{v:.6f}" for v in rng.uniform(-1, 1, 3))
                     lines.append(name)
-            if lines:
+            if lines and (only is None or split in only):
                 write_split(root, split, lines)
     with open(root / "splits.yaml", "w") as f:
-        yaml.safe_dump({s: [d.name for d in drives] for s, drives in by_split.items()}, f, sort_keys=False)
+        yaml.safe_dump({s: [d.name for d in drives] for s, drives in by_split.items() if only is None or s in only},
+                       f, sort_keys=False)
 
 
 def resolve_rig(conf: dict) -> Rig:
@@ -325,7 +347,7 @@ def generate(conf: dict, out: str | Path, progress: bool = True) -> Path:
     root.mkdir(parents=True, exist_ok=True)
     dump_config(conf, root / "sim_config.yaml")
     rig = resolve_rig(conf)
-    specs = plan_drives(conf)
+    specs = selected_drives(conf)
     renderer = GroundRenderer(rig.cameras, rig.T_cam2body, conf["render"]["max_range_m"],
                               conf["render"]["chunk_rays"])
     todo = [s for s in specs if not (root / "logs" / s.name / "DONE").exists()]
@@ -339,7 +361,7 @@ def generate(conf: dict, out: str | Path, progress: bool = True) -> Path:
             bar.set_postfix_str(spec.name)
             render_drive(root, conf, assets, spec, rig, renderer, bar)
     bar.close()
-    write_splits(root, conf, specs, rig)
+    write_splits(root, conf, plan_drives(conf), rig)
     (root / "DATA_READY").write_text(json.dumps({"drives": len(specs), "frames": sum(s.frames for s in specs),
                                                  "rig": rig.name}) + "\n")
     return root
