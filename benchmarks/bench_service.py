@@ -28,6 +28,7 @@ import torch
 import yaml
 import zenoh
 
+from benchmarks.docs import replace_section
 from pureacl.model.api import save_checkpoint
 from pureacl.model.pureacl import PureACL
 from pureacl.paths import data_dir, weights_dir
@@ -328,12 +329,7 @@ def _write_docs(drive, one, four, ov, src1, src4, args) -> None:
         _overload_verdict(ov, one), "",
         f"Rejected inputs during the overload run (status `errors`): {ov['errors'] or 'none'}.", "",
     ]
-    text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n\n"
-    start = text.find("## Service")
-    if start >= 0:
-        end = text.find("\n## ", start + 1)
-        text = text[:start] + text[end + 1:] if end >= 0 else text[:start]
-    DOCS.write_text(text.rstrip() + "\n\n" + "\n".join(lines))
+    replace_section("## Service (", "\n".join(lines), DOCS)
 
 
 if __name__ == "__main__":
