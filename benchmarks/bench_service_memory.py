@@ -24,8 +24,8 @@ from benchmarks.docs import replace_section
 from service.config import load_service_config
 from service.drive import events
 from service.journal import Journal
-from service.protocol import GpsMsg, Limits, OdomMsg, decode_image
-from service.replay import image_payload
+from service.offline import camera_images, feed_sensor
+from service.protocol import Limits
 from service.server import build_processor
 from service.synthetic import write_test_drive
 from service.vehicles import load_vehicle_setup
@@ -51,22 +51,16 @@ def run(frames: int, every: int = 1000) -> dict:
         tracemalloc.start()
         rows, k, t0 = [], 0, time.perf_counter()
         for ev in evs:
-            d = ev.data
-            if ev.kind == "odom":
-                proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
-            elif ev.kind == "gps":
-                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
-                proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d.get("alt", 0.0), cov))
-            else:
-                images = {c: decode_image(image_payload(ev.stamp, c, p, "jpeg"), limits).image
-                          for c, p in d["images"].items()}
-                proc.on_camera_set(ev.stamp, images)
+            if not feed_sensor(proc, ev):
+                proc.on_camera_set(ev.stamp, camera_images(ev, limits))
                 k += 1
                 if k % every == 0:
                     rows.append((k, _rss_mb(), tracemalloc.get_traced_memory()[0] / 1e6))
         tracemalloc.stop()
         journal.close()
     n, rss, heap = (np.array(c, float) for c in zip(*rows))
+    if len(n) < 4:
+        raise ValueError(f"--frames {frames}: need at least {4 * every} frames for a slope over the second half")
     half = len(n) // 2  # slopes over the second half: after caches (SQLite pages, allocator pools) fill
     return {"frames": frames, "seconds": time.perf_counter() - t0, "rows": rows,
             "rss_kb_per_frame": float(np.polyfit(n[half:], rss[half:], 1)[0] * 1e3),

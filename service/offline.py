@@ -10,13 +10,33 @@ from pathlib import Path
 import numpy as np
 
 from .config import load_service_config
-from .core import Output
+from .core import Output, VehicleProcessor
 from .drive import events, find_drive
 from .journal import Journal
 from .protocol import BadInput, GpsMsg, Limits, OdomMsg, decode_image
 from .replay import image_payload
 from .server import build_processor
 from .vehicles import load_vehicle_setup
+
+
+def feed_sensor(proc: VehicleProcessor, ev) -> bool:
+    """Give an odometry or GPS event of a drive log (:func:`service.drive.events`) to ``proc``;
+    returns False, doing nothing, for a camera event."""
+    d = ev.data
+    if ev.kind == "odom":
+        proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
+    elif ev.kind == "gps":
+        cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
+        proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d.get("alt", 0.0), cov))
+    else:
+        return False
+    return True
+
+
+def camera_images(ev, limits: Limits, encoding: str = "jpeg") -> dict:
+    """The images of a camera event as the service decodes them after ``pureacl replay`` encoded them."""
+    return {c: decode_image(image_payload(ev.stamp, c, p, encoding), limits).image
+            for c, p in ev.data["images"].items()}
 
 
 def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = "car1", drive: str | None = None,
@@ -42,17 +62,9 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
     visual: list[dict] = []
     errors: list[str] = []
     for ev in events(drive_dir, max_frames):
-        d = ev.data
         try:
-            if ev.kind == "odom":
-                proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
-            elif ev.kind == "gps":
-                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
-                proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d.get("alt", 0.0), cov))
-            else:
-                images = {c: decode_image(image_payload(ev.stamp, c, p, encoding), limits).image
-                          for c, p in d["images"].items()}
-                outs: list[Output] = proc.on_camera_set(ev.stamp, images)
+            if not feed_sensor(proc, ev):
+                outs: list[Output] = proc.on_camera_set(ev.stamp, camera_images(ev, limits, encoding))
                 fused += [o.body for o in outs if o.stream == "pose/fused"]
                 visual += [o.body for o in outs if o.stream == "pose/visual"]
         except BadInput as e:

@@ -9,7 +9,8 @@ from service.config import load_service_config
 from service.core import VehicleProcessor
 from service.drive import events
 from service.journal import Journal
-from service.protocol import BadInput, GpsMsg, OdomMsg
+from service.offline import feed_sensor
+from service.protocol import BadInput
 from service.synthetic import OracleLocalizer
 from service.vehicles import load_vehicle_setup
 
@@ -43,14 +44,8 @@ def _run(drive, fail_at: int | None):
                             engine_factory=make)
     errors, fused = [], {}
     for ev in events(drive):
-        d = ev.data
         try:
-            if ev.kind == "odom":
-                proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
-            elif ev.kind == "gps":
-                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
-                proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d["alt"], cov))
-            else:
+            if not feed_sensor(proc, ev):
                 outs = proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)}) + proc.pop_pending()
                 fused.update({o.body["stamp"]: o.body for o in outs if o.stream == "pose/fused"})
         except BadInput as e:

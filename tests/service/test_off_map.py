@@ -14,7 +14,8 @@ from service.core import VehicleProcessor
 from service.drive import events, ground_truth
 from service.echo import PoseCollector, query_json
 from service.journal import Journal
-from service.protocol import BadInput, GpsMsg, OdomMsg
+from service.offline import feed_sensor
+from service.protocol import BadInput
 from service.replay import replay_drive
 from service.synthetic import OracleLocalizer
 from service.vehicles import load_vehicle_setup
@@ -74,14 +75,8 @@ def test_localizer_exception_still_fuses_the_frame(drive1):
                             setup.origin, Journal(":memory:"))
     fused, errs, frames, raised = {}, [], [], []
     for ev in events(drive1):
-        d = ev.data
         try:
-            if ev.kind == "odom":
-                proc.on_odom(OdomMsg(ev.stamp, d["v"], d["yaw_rate"], d["var_v"], d["var_yaw_rate"]))
-            elif ev.kind == "gps":
-                cov = np.array([[d["cov_ee"], d["cov_en"]], [d["cov_en"], d["cov_nn"]]])
-                proc.on_gps(GpsMsg(ev.stamp, d["lat"], d["lon"], d["alt"], cov))
-            else:
+            if not feed_sensor(proc, ev):
                 frames.append(ev.stamp)
                 outs = proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)})
                 fused.update({o.body["stamp"]: o.body for o in outs if o.stream == "pose/fused"})

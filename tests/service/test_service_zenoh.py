@@ -83,9 +83,14 @@ BAD_INPUTS = [
 
 @pytest.mark.parametrize("name,tail,make,code", BAD_INPUTS, ids=[b[0] for b in BAD_INPUTS])
 def test_bad_input_is_reported_and_service_keeps_running(name, tail, make, code, endpoint, client, drive1,
-                                                         make_conf, running, errors):
+                                                         make_conf, running, errors, wait_until):
     running(make_conf(endpoint, drive1, limits={"max_payload_bytes": 4096 if name == "oversized" else 1 << 20}))
-    client.put(f"{KEYS.base}/{tail}", make())
+    pub = client.declare_publisher(f"{KEYS.base}/{tail}")
+    try:  # publish only once the service's subscriber is routed to this client (a fresh service may not be yet)
+        assert wait_until(lambda: pub.matching_status.matching, 20), "the service never subscribed"
+        pub.put(make())
+    finally:
+        pub.undeclare()
     err = errors.wait_code(code)
     assert err is not None, f"no {code} error; got {[e['code'] for e in errors.errors]}"
     assert err["vehicle"] == "car1" and err["message"] and err["key"].endswith(tail)
