@@ -59,8 +59,6 @@ def run(frames: int, every: int = 1000) -> dict:
         tracemalloc.stop()
         journal.close()
     n, rss, heap = (np.array(c, float) for c in zip(*rows))
-    if len(n) < 4:
-        raise ValueError(f"--frames {frames}: need at least {4 * every} frames for a slope over the second half")
     half = len(n) // 2  # slopes over the second half: after caches (SQLite pages, allocator pools) fill
     return {"frames": frames, "seconds": time.perf_counter() - t0, "rows": rows,
             "rss_kb_per_frame": float(np.polyfit(n[half:], rss[half:], 1)[0] * 1e3),
@@ -94,6 +92,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--frames", type=int, default=14000)
     ap.add_argument("--write-docs", action="store_true")
     args = ap.parse_args(argv)
+    if args.frames < 4000:
+        ap.error("--frames: at least 4000 (RSS is sampled every 1000 frames; the slope uses the second half)")
     res = run(args.frames)
     text = section(res, args.frames)
     print(text)
