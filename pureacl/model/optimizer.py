@@ -277,6 +277,8 @@ class ReducedSystem:
     def step_system(self, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``T [B, 3]`` -> ``-g [B, 3]``, damped ``H + lam diag(H) + eps I [B, 3, 3]`` (the ``damping`` given
         at construction) and the contributing points ``[B]``: the inputs of :func:`lm_solve`."""
+        if not hasattr(self, "R_step"):
+            raise ValueError("step_system needs the damping: build ReducedSystem(..., damping=lam)")
         Q, n = self._sums(T)
         out = torch.addmm(self.bias, Q, self.R_step) * self.scale
         return out[:, 9:], out[:, :9].view(self.B, 3, 3), n
@@ -311,9 +313,10 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
     converged = torch.zeros_like(active)
     steps = []
     sanitize = torch.is_grad_enabled()  # without gradients, failed samples are masked by torch.where
-    damping, eps_eye = damping_matrix(lam, T.dtype, T.device), EPS_EYE.to(T)
     fast = ReducedSystem(problem, st.robust, st.robust_scale, damping=lam) \
         if problem.sat.grad_mode == "central" and st.robust in ("cauchy", "l2") else None
+    if fast is None:  # the explicit-Jacobian path damps H itself
+        damping, eps_eye = damping_matrix(lam, T.dtype, T.device), EPS_EYE.to(T)
     for i in range(iterations):
         if fast is not None:
             minus_g, Hd, n = fast.step_system(T)
