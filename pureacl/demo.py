@@ -60,7 +60,7 @@ DEFAULT_CONF: dict[str, Any] = {
     "service": {
         "threads": 2,            # torch threads of the localizer
         "every_n": 1,            # PureACL on every n-th processed frame
-        "sat_size": 256,         # satellite patch (px) at 0.32 m/px
+        "sat_size": 256,         # satellite patch (px) at the model's training resolution (0.32 m/px)
         "odom_wait_s": 0.25,
         "fusion": {"mode": "full"},  # overrides of the service's fusion section; a short drive: the whole graph
     },
@@ -470,6 +470,7 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     import torch
 
     from service.drive import events
+    from service.localizer import patch_geometry
     from service.vehicles import load_vehicle_setup
 
     from .data.sample import load_rgb, rgb_to_tensor
@@ -487,9 +488,9 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     setup = load_vehicle_setup(svc_conf["vehicles"][VEHICLE], svc_conf)
     x, y, yaw = v["init"]
     lat, lon, _ = setup.origin.from_enu(x, y)
-    sat, sat_cam = TileSource(setup.tiles, setup.zoom).patch(float(lat), float(lon), svc_conf["localizer"]["sat_size"],
-                                                             svc_conf["localizer"]["sat_mpp"], origin=setup.origin)
     names = setup.rig.names
+    size, mpp = patch_geometry(svc_conf["localizer"], "front" if len(names) == 1 else "surround")
+    sat, sat_cam = TileSource(setup.tiles, setup.zoom).patch(float(lat), float(lon), size, mpp, origin=setup.origin)
     images = torch.stack([load_rgb(ev.data["images"][n]) for n in names])
     model = load_model(checkpoint, rig="front" if len(names) == 1 else "surround")
     T_init = Pose2(torch.tensor([x, y, yaw], dtype=torch.float32))

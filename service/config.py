@@ -35,7 +35,8 @@ default_conf: dict[str, Any] = {
     "tiles": {"folder": None, "zoom": None},
     "localizer": {
         "kind": "model",  # model (PureACL) | oracle (drive ground truth + noise: plumbing tests and benchmarks only)
-        "checkpoint": None, "device": "cpu", "threads": None, "sat_size": 256, "sat_mpp": 0.32,
+        "checkpoint": None, "device": "cpu", "threads": None,
+        "sat_size": None, "sat_mpp": None,  # satellite patch (px, m/px); None: the checkpoint's training patch
         "every_n": 1,  # localize every n-th camera set; the others are fused from odometry and GPS
         "oracle": {"sigma_xy": 0.3, "sigma_yaw": 0.005, "delay_s": 0.0},
     },

@@ -108,6 +108,18 @@ def _batch(T: Pose3) -> Pose3:
     return Pose3(T.R[None], T.t[None])
 
 
+def patch_geometry(localizer_conf: dict, rig_kind: str) -> tuple[int, float]:
+    """Satellite patch ``(px, m/px)`` of the localizer: ``sat_size``/``sat_mpp`` where set, else
+    the resolution the checkpoint (or the rig's shipped weights) was trained at."""
+    size, mpp = localizer_conf.get("sat_size"), localizer_conf.get("sat_mpp")
+    if size is None or mpp is None:
+        n_size, n_mpp = pmodel.native_patch(localizer_conf.get("checkpoint"), rig=rig_kind)
+        size, mpp = (n_size if size is None else size), (n_mpp if mpp is None else mpp)
+    if int(size) < 16 or not float(mpp) > 0:
+        raise ValueError(f"localizer.sat_size must be >= 16 px and sat_mpp > 0 m/px, got {size} px, {mpp} m/px")
+    return int(size), float(mpp)
+
+
 def build_model_localizer(setup, conf: dict) -> ModelLocalizer:
     """PureACL (``localizer.checkpoint`` or the shipped weights for the rig) + the vehicle's tiles."""
     from pureacl.data.tiles import TileSource
@@ -119,5 +131,6 @@ def build_model_localizer(setup, conf: dict) -> ModelLocalizer:
         raise ValueError("no satellite tile folder/zoom for the vehicle: set tiles.folder/tiles.zoom or calibration")
     rig_kind = "front" if len(setup.rig.names) == 1 else "surround"
     net = pmodel.load_model(lc["checkpoint"], rig=rig_kind)
-    patches = PatchCache(TileSource(setup.tiles, setup.zoom), setup.origin, lc["sat_size"], lc["sat_mpp"])
+    size, mpp = patch_geometry(lc, rig_kind)
+    patches = PatchCache(TileSource(setup.tiles, setup.zoom), setup.origin, size, mpp)
     return ModelLocalizer(net, setup.rig, patches, lc["device"])

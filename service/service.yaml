@@ -20,8 +20,8 @@ localizer:
   checkpoint: null           # null: the shipped weights (pureacl/weights)
   device: cpu
   threads: null
-  sat_size: 256              # satellite patch side (px) cut around the predicted pose
-  sat_mpp: 0.32              # its resolution (m/px)
+  sat_size: null             # satellite patch side (px) cut around the predicted pose
+  sat_mpp: null              # its resolution (m/px); null: the checkpoint's training patch
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
 fusion:                      # fusion.engine.default_conf keys; the service defaults to:

@@ -93,6 +93,20 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
     return torch.load(Path(path), map_location="cpu", weights_only=False)
 
 
+def checkpoint_path(path: str | Path | None = None, rig: str = "front") -> Path:
+    """``path``, or the shipped weights ``pureacl_<rig>.pt`` in :func:`pureacl.paths.weights_dir`
+    (``$PUREACL_WEIGHTS``) when ``path`` is None."""
+    if path is not None:
+        return Path(path)
+    if rig not in RIGS:
+        raise ValueError(f"unknown rig {rig!r}; choose from {sorted(RIGS)}")
+    path = weights_dir() / RIGS[rig]
+    if not path.exists():
+        raise FileNotFoundError(f"no shipped PureACL weights at {path}: train them with `pureacl train` "
+                                "or set $PUREACL_WEIGHTS / pass a checkpoint path")
+    return path
+
+
 def load_model(path: str | Path | None = None, rig: str = "front") -> PureACL:
     """Rebuild a model from one checkpoint file, in eval mode.
 
@@ -101,14 +115,18 @@ def load_model(path: str | Path | None = None, rig: str = "front") -> PureACL:
             :func:`pureacl.paths.weights_dir` (``$PUREACL_WEIGHTS``).
         rig: ``front`` (1 camera, KITTI-like) or ``surround`` (4 cameras, Ford-like).
     """
-    if path is None:
-        if rig not in RIGS:
-            raise ValueError(f"unknown rig {rig!r}; choose from {sorted(RIGS)}")
-        path = weights_dir() / RIGS[rig]
-        if not path.exists():
-            raise FileNotFoundError(f"no shipped PureACL weights at {path}: train them with `pureacl train` "
-                                    "or set $PUREACL_WEIGHTS / pass a checkpoint path")
-    ckpt = read_checkpoint(path)
+    ckpt = read_checkpoint(checkpoint_path(path, rig))
     model = PureACL(ckpt["conf"])
     model.load_state_dict(ckpt["state_dict"])
     return model.eval()
+
+
+def native_patch(path: str | Path | None = None, rig: str = "front") -> tuple[int, float]:
+    """Satellite patch ``(side px, metres per px)`` the checkpoint was trained with.
+
+    The network's receptive field is learned in metres, so inference should cut patches at this
+    resolution. Checkpoints that do not record it were trained at 256 px x 0.32 m/px.
+    """
+    extra = read_checkpoint(checkpoint_path(path, rig)).get("extra") or {}
+    data = ((extra.get("train_conf") or {}).get("data") or {}).get("conf") or {}
+    return int(data.get("sat_size", 256)), float(data.get("sat_mpp", 0.32))

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from pureacl.geometry import Camera, Pose2, Pose3, camera_extrinsics, lift_to_ground
-from pureacl.model import PureACL, load_model, localize, save_checkpoint
+from pureacl.model import PureACL, load_model, localize, native_patch, save_checkpoint
 from pureacl.model.backbone import LevelOutput
 from pureacl.model.embedding import ground_embedding, satellite_embedding
 from pureacl.model.fusion import fuse_levels
@@ -194,6 +194,19 @@ def test_checkpoint_roundtrip_and_missing_weights(build, tmp_path, monkeypatch):
     monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path))
     (tmp_path / "pureacl_front.pt").write_bytes(path.read_bytes())
     assert load_model().conf == model.conf
+
+
+def test_native_patch_follows_the_training_data(tmp_path, monkeypatch):
+    model = PureACL(SMALL)
+    fine = save_checkpoint(tmp_path / "fine.pt", model,
+                           extra={"train_conf": {"data": {"conf": {"sat_size": 512, "sat_mpp": 0.16}}}})
+    assert native_patch(fine) == (512, 0.16)
+    assert native_patch(save_checkpoint(tmp_path / "old.pt", model)) == (256, 0.32)  # checkpoints that do not say
+    monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path))
+    (tmp_path / "pureacl_surround.pt").write_bytes(fine.read_bytes())
+    assert native_patch(rig="surround") == (512, 0.16)
+    with pytest.raises(ValueError, match="unknown rig"):
+        native_patch(rig="sideways")
 
 
 @pytest.mark.parametrize("name", ["model_cpu", "model_gpu"])
