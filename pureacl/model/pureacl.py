@@ -18,6 +18,7 @@ from torch import nn
 
 from ..config import merge_strict
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_errors
+from ..geometry.conventions import wrap_angle
 from .backbone import UNet
 from .embedding import ground_embedding, satellite_embedding
 from .fusion import fuse_levels
@@ -49,7 +50,9 @@ class PureACL(nn.Module):
         "optimizer": {"iterations": 20, "train_iterations": 5, "damping": 0.01, "learn_damping": True,
                       "robust": "cauchy", "robust_scale": 0.25, "grad_mode": "central", "early_stop": True,
                       "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True},
-        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0},
+        # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
+        # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
+        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0},
         "cov_scale": 1.0,
     }
 
@@ -162,6 +165,8 @@ class PureACL(nn.Module):
 
         ``reproj/<l>``: mean distance in metres between the fused keypoints' map positions under
         the level-l estimate and under ``T_gt``. ``pab/<l>``: ``log(1 + exp(alpha (1 - C_init / C_gt)))``.
+        With ``loss.yaw_lever_m`` > 0 also ``yaw/<l>`` = ``yaw_lever_m * |yaw_l - yaw_gt|`` (metres a
+        point at that range moves) and ``yaw``, added to ``total`` with the reprojection weight.
         """
         lc = self.conf["loss"]
         T_init = pred["T_init"].data
@@ -177,6 +182,11 @@ class PureACL(nn.Module):
         out["reproj"] = sum(out[f"reproj/{i}"] for i in range(L))
         out["pab"] = sum(out[f"pab/{i}"] for i in range(L))
         out["total"] = lc["reproj_weight"] * out["reproj"] + lc["pab_weight"] * out["pab"]
+        if lc["yaw_lever_m"] > 0:
+            for i, T_l in enumerate(pred["T_levels"]):
+                out[f"yaw/{i}"] = lc["yaw_lever_m"] * wrap_angle(T_l.data[..., 2] - T_gt[..., 2]).abs()
+            out["yaw"] = sum(out[f"yaw/{i}"] for i in range(L))
+            out["total"] = out["total"] + lc["reproj_weight"] * out["yaw"]
         return out
 
     @torch.no_grad()

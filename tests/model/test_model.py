@@ -142,6 +142,26 @@ def test_loss_and_metrics_are_per_sample(build):
     assert torch.allclose(model.loss(pred, b)["reproj"], torch.zeros(2), atol=1e-6)
 
 
+def test_yaw_lever_loss(build):
+    b = build.make_batch(B=2, seed=4)
+    plain = PureACL(SMALL).train()
+    lever = PureACL({**SMALL, "loss": {"yaw_lever_m": 25.0}}).train()
+    lever.load_state_dict(plain.state_dict())
+    torch.manual_seed(0)
+    pred = lever(b)
+    d_yaw = torch.tensor([0.01, -0.03])
+    T_gt = b["T_gt"].data
+    pred["T_levels"] = [Pose2(T_gt + torch.stack([torch.zeros(2), torch.zeros(2), k * d_yaw], -1)) for k in (1, 2, 3)]
+    with_lever, without = lever.loss(pred, b), plain.loss(pred, b)
+    assert "yaw" not in without
+    assert torch.allclose(with_lever["yaw/1"], 25.0 * 2 * d_yaw.abs(), atol=1e-6)
+    assert torch.allclose(with_lever["total"], without["total"] + with_lever["yaw"], atol=1e-5)
+    y = torch.tensor(0.02, requires_grad=True)
+    pred["T_levels"] = [Pose2(T_gt + torch.stack([torch.zeros(()), torch.zeros(()), y]))] * 3
+    lever.loss(pred, b)["yaw"].sum().backward()
+    assert y.grad is not None and float(y.grad) > 0
+
+
 def test_batch_equals_single_calls(build, device):
     model = PureACL({**SMALL, "fusion": {"mode": "max"}}).double().eval().to(device)
     b = build.to_device(build.make_batch(B=3, N=2, W=192, H=128, seed=5, dtype=torch.float64), device)
