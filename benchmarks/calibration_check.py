@@ -10,24 +10,19 @@ rig's towns), with the same NEES statistics (``pureacl.train.calibration.calibra
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
 import torch
 
+from benchmarks.split_args import checkpoint_split_parser
 from pureacl.train.calibration import calibration_report, map_errors, nees
 from pureacl.train.evaluate import run_model
 from pureacl.train.studies import DEFAULT_EVAL_CONF, eval_dataset, load_for_eval
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("dataset")
-    ap.add_argument("--layout", choices=("kitti", "ford"), required=True)
-    ap.add_argument("--split", default="test2")
-    ap.add_argument("--max-frames", type=int, default=None)
+    ap = checkpoint_split_parser(__doc__)
     ap.add_argument("--json", default=None, help="write the report here")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)

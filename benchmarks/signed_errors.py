@@ -13,7 +13,6 @@ signed median errors, the part the shift alone predicts, and the residual bias b
 
 from __future__ import annotations
 
-import argparse
 import collections
 from pathlib import Path
 
@@ -21,6 +20,7 @@ import numpy as np
 import torch
 import yaml
 
+from benchmarks.split_args import checkpoint_split_parser
 from pureacl.geometry import pose_errors
 from pureacl.sim.generate import TownAssets, plan_drives
 from pureacl.train.evaluate import frame_subset, run_model
@@ -42,12 +42,7 @@ def drive_of(name: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint")
-    ap.add_argument("dataset")
-    ap.add_argument("--layout", choices=("kitti", "ford"), required=True)
-    ap.add_argument("--split", default="test2")
-    ap.add_argument("--max-frames", type=int, default=None)
+    ap = checkpoint_split_parser(__doc__)
     ap.add_argument("--variant", default="full", choices=sorted(ABLATIONS))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)

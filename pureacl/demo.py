@@ -179,9 +179,9 @@ def training_towns(checkpoint: Path, exclude: Path) -> list[tuple[int, Any, str]
         sources.append((name, load_config(SIM_DEFAULT, name)))
     roots = {p.parent for p in data_dir().glob("*/sim_config.yaml")}
     try:
-        from .model import read_checkpoint
+        from .model.api import read_checkpoint, training_data
 
-        data = ((read_checkpoint(checkpoint).get("extra") or {}).get("train_conf") or {}).get("data") or {}
+        data = training_data(read_checkpoint(checkpoint).get("extra") or {})
         roots |= {Path(r) for r in [data.get("root"), *(data.get("extra_roots") or [])] if r}
     except Exception:  # noqa: BLE001 - a checkpoint without a training record: the configs above still count
         pass

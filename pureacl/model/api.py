@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -127,6 +128,11 @@ def native_patch(path: str | Path | None = None, rig: str = "front") -> tuple[in
     The network's receptive field is learned in metres, so inference should cut patches at this
     resolution. Checkpoints that do not record it were trained at 256 px x 0.32 m/px.
     """
-    extra = read_checkpoint(checkpoint_path(path, rig)).get("extra") or {}
-    data = ((extra.get("train_conf") or {}).get("data") or {}).get("conf") or {}
+    data = training_data(read_checkpoint(checkpoint_path(path, rig)).get("extra") or {}).get("conf") or {}
     return int(data.get("sat_size", 256)), float(data.get("sat_mpp", 0.32))
+
+
+def training_data(extra: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``data`` section (``layout``, ``root``, ``extra_roots``, ``conf``...) of the training
+    config that ``pureacl train`` records in a checkpoint's ``extra``; {} when there is none."""
+    return dict((extra.get("train_conf") or {}).get("data") or {})

@@ -11,7 +11,7 @@ from ..data.ford import FordCrossView
 from ..data.kitti import KittiCrossView
 from ..data.sample import collate
 from ..geometry import pose_errors
-from .api import load_model, localize, read_checkpoint
+from .api import load_model, localize, read_checkpoint, training_data
 from .plotting import plot_confidence
 
 DEFAULT_IMAGE_SIZE = {"kitti": [320, 96], "ford": [192, 128]}  # the model's default input sizes
@@ -36,7 +36,7 @@ def _dataset_conf(args: argparse.Namespace, reader) -> dict:
     conf: dict = {}
     if args.checkpoint is not None:
         extra = read_checkpoint(args.checkpoint).get("extra") or {}
-        data = (extra.get("train_conf") or {}).get("data") or extra.get("data") or {}
+        data = training_data(extra) or extra.get("data") or {}
         data = data.get("conf", data) if isinstance(data, dict) else {}
         conf = {k: v for k, v in data.items() if k in reader.default_conf and k != "seed"}
     if args.image_size is not None:

@@ -20,7 +20,7 @@ from PIL import Image
 from ..config import merge_strict
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
-from ..model.api import RIGS
+from ..model.api import RIGS, training_data
 from ..paths import weights_dir
 from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
 from .calibration import calibration_report, fit_scale, map_errors, nees, plot_calibration
@@ -82,7 +82,7 @@ def load_for_eval(path: str | Path, model_override: Mapping[str, Any] | None = N
 
 def training_data_conf(extra: Mapping[str, Any]) -> dict:
     """The dataset conf the model was trained with (image size, patch size, splits...), minus offsets."""
-    data = dict((extra.get("train_conf") or {}).get("data", {}).get("conf") or {})
+    data = dict(training_data(extra).get("conf") or {})
     for k in ("offset_ranges", "seed"):
         data.pop(k, None)
     return data
