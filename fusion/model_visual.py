@@ -3,7 +3,7 @@
 Needs ``pureacl.model`` weights, the drive's ``frames.csv`` images, the rig in ``meta.json``
 (``cameras``: names, size, intrinsics, extrinsics as 4x4) and the satellite tiles
 (``meta.json`` ``tiles``), cut at the resolution the weights were trained with
-(:func:`pureacl.model.native_patch`) unless ``sat_size``/``sat_mpp`` say otherwise. The initial
+(:func:`pureacl.model.patch_for`) unless ``sat_size``/``sat_mpp`` say otherwise. The initial
 pose of each frame is the ground truth perturbed uniformly within ``init_range`` (longitudinal m,
 lateral m, yaw deg), like the paper's evaluation; the fusion then treats the results exactly like
 simulated ones.
@@ -21,7 +21,7 @@ from tqdm import tqdm
 from pureacl.data.sample import load_rgb, rgb_to_tensor
 from pureacl.data.tiles import MapCoverageError, TileSource
 from pureacl.geometry import Camera, Pose2, Pose3, perturb_pose
-from pureacl.model import load_model, localize, native_patch
+from pureacl.model import load_model, localize, patch_for, rig_for
 
 from .drive import Drive
 
@@ -54,10 +54,9 @@ def model_visual(drive: Drive, conf: dict | None = None) -> list[dict]:
     conf = {**model_conf, **(conf or {})}
     root = drive.path.parents[1]
     names, cams, T_cam2body = _rig(drive)
-    rig = "front" if len(names) == 1 else "surround"
+    rig = rig_for(len(names))
     model = load_model(conf["weights"], rig=rig)
-    n_size, n_mpp = native_patch(conf["weights"], rig=rig)
-    sat_size, mpp = int(conf["sat_size"] or n_size), float(conf["sat_mpp"] or n_mpp)
+    sat_size, mpp = patch_for(conf["weights"], rig, conf["sat_size"], conf["sat_mpp"])
     tiles = TileSource(root / drive.meta["tiles"]["folder"], int(drive.meta["tiles"]["zoom"]))
     frames = _frames(drive)
     rng = np.random.default_rng(conf["seed"])

@@ -476,7 +476,7 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     from .data.sample import load_rgb, rgb_to_tensor
     from .data.tiles import TileSource
     from .geometry import Pose2
-    from .model import load_model, localize, plot_confidence
+    from .model import load_model, localize, plot_confidence, rig_for
 
     if not visual:
         return None
@@ -489,10 +489,10 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     x, y, yaw = v["init"]
     lat, lon, _ = setup.origin.from_enu(x, y)
     names = setup.rig.names
-    size, mpp = patch_geometry(svc_conf["localizer"], "front" if len(names) == 1 else "surround")
+    size, mpp = patch_geometry(svc_conf["localizer"], rig_for(len(names)))
     sat, sat_cam = TileSource(setup.tiles, setup.zoom).patch(float(lat), float(lon), size, mpp, origin=setup.origin)
     images = torch.stack([load_rgb(ev.data["images"][n]) for n in names])
-    model = load_model(checkpoint, rig="front" if len(names) == 1 else "surround")
+    model = load_model(checkpoint, rig=rig_for(len(names)))
     T_init = Pose2(torch.tensor([x, y, yaw], dtype=torch.float32))
     sat_t = rgb_to_tensor(sat)
     res = localize(model, images, setup.rig.cameras(), setup.rig.extrinsics(), sat_t,

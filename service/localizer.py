@@ -111,13 +111,8 @@ def _batch(T: Pose3) -> Pose3:
 def patch_geometry(localizer_conf: dict, rig_kind: str) -> tuple[int, float]:
     """Satellite patch ``(px, m/px)`` of the localizer: ``sat_size``/``sat_mpp`` where set, else
     the resolution the checkpoint (or the rig's shipped weights) was trained at."""
-    size, mpp = localizer_conf.get("sat_size"), localizer_conf.get("sat_mpp")
-    if size is None or mpp is None:
-        n_size, n_mpp = pmodel.native_patch(localizer_conf.get("checkpoint"), rig=rig_kind)
-        size, mpp = (n_size if size is None else size), (n_mpp if mpp is None else mpp)
-    if int(size) < 16 or not float(mpp) > 0:
-        raise ValueError(f"localizer.sat_size must be >= 16 px and sat_mpp > 0 m/px, got {size} px, {mpp} m/px")
-    return int(size), float(mpp)
+    return pmodel.patch_for(localizer_conf.get("checkpoint"), rig_kind, localizer_conf.get("sat_size"),
+                            localizer_conf.get("sat_mpp"))
 
 
 def build_model_localizer(setup, conf: dict) -> ModelLocalizer:
@@ -129,7 +124,7 @@ def build_model_localizer(setup, conf: dict) -> ModelLocalizer:
         torch.set_num_threads(int(lc["threads"]))
     if setup.tiles is None or setup.zoom is None:
         raise ValueError("no satellite tile folder/zoom for the vehicle: set tiles.folder/tiles.zoom or calibration")
-    rig_kind = "front" if len(setup.rig.names) == 1 else "surround"
+    rig_kind = pmodel.rig_for(len(setup.rig.names))
     net = pmodel.load_model(lc["checkpoint"], rig=rig_kind)
     size, mpp = patch_geometry(lc, rig_kind)
     patches = PatchCache(TileSource(setup.tiles, setup.zoom), setup.origin, size, mpp)

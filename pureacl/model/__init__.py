@@ -10,11 +10,13 @@ from .api import (
     load_model,
     localize,
     native_patch,
+    patch_for,
     read_checkpoint,
+    rig_for,
     save_checkpoint,
 )
 from .plotting import plot_confidence
 from .pureacl import PureACL, build_model
 
 __all__ = ["PureACL", "build_model", "localize", "LocalizationResult", "load_model", "save_checkpoint",
-           "read_checkpoint", "checkpoint_path", "native_patch", "plot_confidence"]
+           "read_checkpoint", "checkpoint_path", "native_patch", "patch_for", "rig_for", "plot_confidence"]

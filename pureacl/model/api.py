@@ -122,6 +122,29 @@ def load_model(path: str | Path | None = None, rig: str = "front") -> PureACL:
     return model.eval()
 
 
+def rig_for(num_cameras: int) -> str:
+    """Shipped-weights rig for a camera count: ``front`` for one camera, ``surround`` otherwise."""
+    return "front" if num_cameras == 1 else "surround"
+
+
+def patch_for(path: str | Path | None = None, rig: str = "front", sat_size: int | None = None,
+              sat_mpp: float | None = None) -> tuple[int, float]:
+    """Satellite patch ``(px, m/px)`` to cut for a checkpoint: ``sat_size``/``sat_mpp`` where
+    given, each missing one from :func:`native_patch` (read only when one is missing).
+
+    Raises:
+        ValueError: for a patch under 16 px or a non-positive resolution.
+    """
+    if sat_size is None or sat_mpp is None:
+        n_size, n_mpp = native_patch(path, rig)
+        sat_size = n_size if sat_size is None else sat_size
+        sat_mpp = n_mpp if sat_mpp is None else sat_mpp
+    if int(sat_size) < 16 or not float(sat_mpp) > 0:
+        raise ValueError(f"satellite patch must be >= 16 px at > 0 m/px, got sat_size {sat_size} px, "
+                         f"sat_mpp {sat_mpp} m/px")
+    return int(sat_size), float(sat_mpp)
+
+
 def native_patch(path: str | Path | None = None, rig: str = "front") -> tuple[int, float]:
     """Satellite patch ``(side px, metres per px)`` the checkpoint was trained with.
 
