@@ -59,7 +59,15 @@ default_conf: dict = {
         "lateral_sigma": 0.02,          # slip, m per sqrt(m)
         "yaw_sigma_per_m": 0.0005,      # rad per sqrt(m)
         "min_var": 1e-10,
-        "no_odom_sigma": [2.0, 0.3],    # m/s, rad/s per sqrt(s) when no odometry covers a gap
+        "no_odom_sigma": [2.0, 0.3],    # m/s, rad/s per sqrt(s) before any odometry (no motion information)
+        "max_hold_s": 0.5,              # a reading (or the last pose increment's rate) is held at most this long
+        # beyond the hold: the last twist rate continues, its speed / yaw-rate errors growing with the time
+        # since the reading (m/s + m/s² x age, rad/s + rad/s² x age; lateral slip m²/s)
+        "gap": {"sigma_v": 0.5, "sigma_acc": 1.5, "sigma_w": 0.05, "sigma_yaw_acc": 0.15, "sigma_lat": 0.5},
+        # pose-form odometry (add_odometry_pose) without a covariance: noise per metre travelled and per
+        # radian turned (m / sqrt(m), rad / sqrt(rad), rad / sqrt(m)) plus a floor per increment
+        "pose": {"sigma_xy_per_m": 0.02, "sigma_yaw_per_rad": 0.02, "sigma_yaw_per_m": 0.0005,
+                 "min_sigma_xy": 0.002, "min_sigma_yaw": 0.0002},
     },
     "visual": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
                "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005},
@@ -111,6 +119,7 @@ class FusionEngine:
         self.stamps: list[float] = []
         self._speed: list[float] = []              # held odometry speed at each frame (m/s)
         self._odom: list[F.OdomSample] = []
+        self._odom_pose: list[F.PoseOdomSample] = []
         self._between: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
@@ -156,12 +165,12 @@ class FusionEngine:
             raise ValueError(f"frame stamp {stamp} does not increase (last {self.stamps[-1]})")
         key = len(self.stamps)
         self.stamps.append(stamp)
-        held = next((o for o in reversed(self._odom) if o.stamp <= stamp), None)
-        self._speed.append(abs(held.v) if held else 0.0)
+        self._speed.append(self._held_speed(stamp))
         self._counts["frames"] += 1
         self._record({"type": "frame", "stamp": stamp, "key": key})
         if key > self.seg_start:
-            delta, cov, _ = F.integrate_odometry(self._odom, self.stamps[key - 1], stamp, self.conf["odometry"])
+            delta, cov, _ = F.integrate_odometry(self._odom, self.stamps[key - 1], stamp, self.conf["odometry"],
+                                                 self._odom_pose)
             self._between[key] = (delta, cov)
         if self.initialized:
             self._commit_frame(key)
@@ -182,6 +191,41 @@ class FusionEngine:
             return
         self._counts["odometry"] += 1
         self._odom.append(F.OdomSample(stamp, float(v), float(yaw_rate), float(var_v), float(var_w)))
+
+    def add_odometry_pose(self, stamp: float, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
+        """Odometry in pose form (SLAM, wheel odometry, nav_msgs/Odometry poses).
+
+        Args:
+            stamp: seconds; time order, before the frames it covers (like ``add_odometry``).
+            pose: [3] (x, y, yaw) of the odometry source in its own fixed frame (m, rad CCW). Only the
+                motion between consecutive poses is used (``BetweenFactorPose2`` between the frames,
+                interpolated to the frame stamps); the absolute pose is never a fix.
+            cov: optional [3, 3] covariance of the motion since the previous ``add_odometry_pose``, in
+                GTSAM's Pose2 tangent (dx, dy, dtheta) of the earlier pose's body frame; None: the
+                configured noise per metre and per radian (``odometry.pose``).
+        """
+        stamp = float(stamp)
+        z = np.asarray(pose, float).reshape(3)
+        c = None if cov is None else np.asarray(cov, float).reshape(3, 3)
+        rec = {"type": "odom_pose", "stamp": stamp, "pose": z.tolist()}
+        if c is not None:
+            rec["cov"] = c.tolist()
+        self._record(rec)
+        late = (self._odom_pose and stamp <= self._odom_pose[-1].stamp) or (self.stamps and stamp < self.stamps[-1])
+        if late:
+            self._counts["odom_late"] += 1
+            return
+        self._counts["odometry"] += 1
+        self._odom_pose.append(F.PoseOdomSample(stamp, (float(z[0]), float(z[1]), float(z[2])), c))
+
+    def _held_speed(self, stamp: float) -> float:
+        """Speed (m/s) the odometry reports at ``stamp`` (last reading or last pose increment)."""
+        pose = [s for s in self._odom_pose[-2:]] if len(self._odom_pose) >= 2 else []
+        if pose and pose[0].stamp <= stamp:
+            a, b = pose
+            return float(np.hypot(b.pose[0] - a.pose[0], b.pose[1] - a.pose[1]) / max(b.stamp - a.stamp, 1e-9))
+        held = next((o for o in reversed(self._odom) if o.stamp <= stamp), None)
+        return abs(held.v) if held else 0.0
 
     def add_gps(self, stamp: float, lat: float, lon: float, cov_enu) -> GateResult:
         """A GNSS fix (degrees) with its ENU covariance [2, 2] m²; attaches to the nearest frame."""
@@ -319,9 +363,10 @@ class FusionEngine:
     def _prune_odometry(self) -> None:
         """Keep the readings of the last ``odom_keep_s`` before the latest frame (for predict) and newer."""
         t = self.stamps[-1] - self.conf["odom_keep_s"]
-        i = bisect.bisect_right([s.stamp for s in self._odom], t) - 1
-        if i > 0:
-            del self._odom[:i]
+        for buf in (self._odom, self._odom_pose):
+            i = bisect.bisect_right([s.stamp for s in buf], t) - 1
+            if i > 0:
+                del buf[:i]
 
     def _resolve_key(self, frame: int | float) -> int | None:
         if isinstance(frame, (int, np.integer)):
@@ -500,7 +545,8 @@ class FusionEngine:
         x, P = self.backend.estimate(k), self.backend.marginal(k)
         if stamp <= self.stamps[k]:
             return from_gtsam(x), cov_body_to_map(P, x.theta())
-        delta, Q, _ = F.integrate_odometry(self._odom, self.stamps[k], float(stamp), self.conf["odometry"])
+        delta, Q, _ = F.integrate_odometry(self._odom, self.stamps[k], float(stamp), self.conf["odometry"],
+                                           self._odom_pose)
         A = F.Ad_inv(delta)
         P_pred = A @ P @ A.T + Q
         y = x.compose(delta)

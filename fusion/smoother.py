@@ -53,6 +53,8 @@ def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None) -> 
             eng.add_frame(r["stamp"])
         elif t == "odom":
             eng.add_odometry(r["stamp"], r["v"], r["yaw_rate"], r["var_v"], r["var_w"])
+        elif t == "odom_pose":
+            eng.add_odometry_pose(r["stamp"], np.asarray(r["pose"], float), r.get("cov"))
         elif t == "gps":
             eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"])
         elif t == "visual":

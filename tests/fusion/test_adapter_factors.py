@@ -15,10 +15,11 @@ from fusion.adapter import (
     geodetic_from_enu,
     to_gtsam,
 )
+from fusion.engine import default_conf
 from pureacl.geometry import GeoOrigin, Pose2
 
-ODOM = {"var_scale": 1.0, "rel_sigma_v": 0.02, "sigma_w_bias": 0.002, "corr_time": 1.0, "lateral_sigma": 0.02,
-        "yaw_sigma_per_m": 0.0005, "min_var": 1e-10, "no_odom_sigma": [2.0, 0.3]}
+ODOM = {**default_conf["odometry"], "var_scale": 1.0, "rel_sigma_v": 0.02, "sigma_w_bias": 0.002, "corr_time": 1.0,
+        "lateral_sigma": 0.02, "yaw_sigma_per_m": 0.0005, "min_var": 1e-10, "no_odom_sigma": [2.0, 0.3]}
 
 
 def test_pose_round_trip_and_key():
@@ -129,7 +130,9 @@ def test_odometry_covariance_matches_numerical_propagation():
     """P from integrate_odometry == sum_k J_k Q_k J_k^T with J_k numerical d Log(delta0^-1 delta)/d xi_k."""
     samples = [F.OdomSample(0.02 * i, 8.0 + 0.3 * i, 0.2 - 0.05 * i, 0.01, 1e-4) for i in range(6)]
     delta, P, dist = F.integrate_odometry(samples, 0.0, 0.11, ODOM)
-    pieces = F._pieces(samples, 0.0, 0.11)
+    pieces = [(s, p.dt) for p in F._velocity_pieces(samples, 0.0, 0.11, ODOM)[0]
+              for s in samples if np.allclose(p.rate, [s.v, 0.0, s.w])]
+    assert len(pieces) == 6
     xis = [np.array([s.v * dt, 0.0, s.w * dt]) for s, dt in pieces]
 
     def compose(xs):
