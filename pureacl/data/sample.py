@@ -151,12 +151,25 @@ def cut_patch(tile_rgb: np.ndarray, tile_camera: OrthoCamera, patch_size: int,
 
 
 def rgb_to_tensor(rgb: np.ndarray, size: Sequence[int] | None = None) -> torch.Tensor:
-    """[H, W, 3] uint8 RGB -> [3, H', W'] float in [0, 1], optionally resized to (W', H')."""
-    size = None if size is None else (int(size[0]), int(size[1]))
-    if size is not None and (rgb.shape[1], rgb.shape[0]) != size:
-        interp = cv2.INTER_AREA if size[0] < rgb.shape[1] else cv2.INTER_LINEAR
-        rgb = cv2.resize(rgb, size, interpolation=interp)
-    return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).to(SAMPLE_DTYPE) / 255.0
+    """[H, W, 3] uint8 RGB -> [3, H', W'] float in [0, 1], optionally resized to (W', H') with
+    :func:`resize_images` (the one resize of ground images: loaders and the model share it)."""
+    image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).to(SAMPLE_DTYPE) / 255.0
+    if size is not None and (rgb.shape[1], rgb.shape[0]) != (int(size[0]), int(size[1])):
+        image = resize_images(image[None], size)[0]
+    return image
+
+
+def resize_images(images: torch.Tensor, size: Sequence[int]) -> torch.Tensor:
+    """Images ``[B, C, H, W]`` resized to ``size`` = (W', H'): antialiased bilinear (an area-like
+    filter when shrinking), pixel-centre aligned, so ``Camera.resize`` maps K exactly alike."""
+    W, H = int(size[0]), int(size[1])
+    if W < 1 or H < 1:
+        raise ValueError(f"image size must be positive, got {W}x{H}")
+    if tuple(images.shape[-2:]) == (H, W):
+        return images
+    shrink = H < images.shape[-2] or W < images.shape[-1]
+    return torch.nn.functional.interpolate(images, size=(H, W), mode="bilinear", align_corners=False,
+                                           antialias=shrink)
 
 
 def load_rgb(path, size: Sequence[int] | None = None) -> torch.Tensor:

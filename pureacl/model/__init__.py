@@ -15,8 +15,10 @@ from .api import (
     rig_for,
     save_checkpoint,
 )
+from .frame import CameraRig, FrameFix, FrameLocalizer, SatellitePatches
 from .plotting import plot_confidence
 from .pureacl import PureACL, build_model
 
 __all__ = ["PureACL", "build_model", "localize", "LocalizationResult", "load_model", "save_checkpoint",
-           "read_checkpoint", "checkpoint_path", "native_patch", "patch_for", "rig_for", "plot_confidence"]
+           "read_checkpoint", "checkpoint_path", "native_patch", "patch_for", "rig_for", "plot_confidence",
+           "FrameLocalizer", "FrameFix", "CameraRig", "SatellitePatches"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -9,9 +10,12 @@ from typing import Any
 
 import torch
 
+from ..config import merge_strict
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3
 from ..paths import weights_dir
 from .pureacl import PureACL
+
+log = logging.getLogger(__name__)
 
 CHECKPOINT_VERSION = 1
 RIGS = {"front": "pureacl_front.pt", "surround": "pureacl_surround.pt"}
@@ -109,17 +113,51 @@ def checkpoint_path(path: str | Path | None = None, rig: str = "front") -> Path:
 
 
 def load_model(path: str | Path | None = None, rig: str = "front") -> PureACL:
-    """Rebuild a model from one checkpoint file, in eval mode.
+    """Rebuild a model from one checkpoint file, in eval mode, with its input contract
+    (``conf.input``: the ground image size and satellite patch it was trained at, see
+    :func:`checkpoint_input`), so that any image size given to it is resized to that.
 
     Args:
         path: checkpoint file; None loads the shipped weights ``pureacl_<rig>.pt`` from
             :func:`pureacl.paths.weights_dir` (``$PUREACL_WEIGHTS``).
         rig: ``front`` (1 camera, KITTI-like) or ``surround`` (4 cameras, Ford-like).
     """
-    ckpt = read_checkpoint(checkpoint_path(path, rig))
-    model = PureACL(ckpt["conf"])
+    return model_from_checkpoint(read_checkpoint(checkpoint_path(path, rig)))
+
+
+def model_from_checkpoint(ckpt: Mapping[str, Any], conf_override: Mapping[str, Any] | None = None) -> PureACL:
+    """A model (eval mode) from a checkpoint dict, ``conf.input`` completed by :func:`checkpoint_input`;
+    ``conf_override`` (strict) switches inference options."""
+    conf = merge_strict(merge_strict(PureACL.default_conf, ckpt["conf"]), conf_override or {})
+    conf["input"] = checkpoint_input(ckpt)
+    model = PureACL(conf)
     model.load_state_dict(ckpt["state_dict"])
     return model.eval()
+
+
+# ground image size of checkpoints written before ``conf.input`` existed: the simulator's CPU sizes
+LEGACY_IMAGE_SIZE = {"kitti": [320, 96], "ford": [192, 128]}
+
+
+def checkpoint_input(ckpt: Mapping[str, Any]) -> dict[str, Any]:
+    """The input a checkpoint was trained at: ``{"image_size": [W, H], "sat_size": px, "sat_mpp": m/px}``.
+
+    Read from ``conf.input`` (recorded by the first training step). Older checkpoints fall back
+    to their recorded training-data config, then to the simulator's CPU defaults for the layout
+    (a warning says so); ``image_size`` stays None only when nothing tells it.
+    """
+    rec = dict((ckpt.get("conf") or {}).get("input") or {})
+    data = training_data(ckpt.get("extra") or {})
+    data_conf = dict(data.get("conf") or {})
+    size = rec.get("image_size") or data_conf.get("image_size")
+    if size is None and data.get("layout") in LEGACY_IMAGE_SIZE:
+        size = LEGACY_IMAGE_SIZE[data["layout"]]
+        log.warning("checkpoint records no input image size; assuming %s's simulator size %dx%d",
+                    data["layout"], *size)
+    sat_size = rec.get("sat_size") or data_conf.get("sat_size") or 256
+    sat_mpp = rec.get("sat_mpp") or data_conf.get("sat_mpp") or 0.32
+    return {"image_size": None if size is None else [int(size[0]), int(size[1])],
+            "sat_size": int(sat_size), "sat_mpp": float(sat_mpp)}
 
 
 def rig_for(num_cameras: int) -> str:
@@ -149,10 +187,10 @@ def native_patch(path: str | Path | None = None, rig: str = "front") -> tuple[in
     """Satellite patch ``(side px, metres per px)`` the checkpoint was trained with.
 
     The network's receptive field is learned in metres, so inference should cut patches at this
-    resolution. Checkpoints that do not record it were trained at 256 px x 0.32 m/px.
+    resolution (:func:`checkpoint_input`; 256 px x 0.32 m/px where nothing records it).
     """
-    data = training_data(read_checkpoint(checkpoint_path(path, rig)).get("extra") or {}).get("conf") or {}
-    return int(data.get("sat_size", 256)), float(data.get("sat_mpp", 0.32))
+    rec = checkpoint_input(read_checkpoint(checkpoint_path(path, rig)))
+    return rec["sat_size"], rec["sat_mpp"]
 
 
 def training_data(extra: Mapping[str, Any]) -> dict[str, Any]:

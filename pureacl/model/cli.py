@@ -14,8 +14,6 @@ from ..geometry import pose_errors
 from .api import load_model, localize, read_checkpoint, training_data
 from .plotting import plot_confidence
 
-DEFAULT_IMAGE_SIZE = {"kitti": [320, 96], "ford": [192, 128]}  # the model's default input sizes
-
 
 def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dataset", required=True, type=Path, help="dataset root")
@@ -26,8 +24,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
                         help="model checkpoint (default: shipped weights for the layout's rig)")
     parser.add_argument("--split", default="test", help="KITTI split name or Ford log/split (default: test)")
     parser.add_argument("--image-size", type=int, nargs=2, metavar=("W", "H"), default=None,
-                        help="resize ground images (default: the checkpoint's training data config, else "
-                             "320x96 for kitti, 192x128 for ford)")
+                        help="pre-resize ground images in the loader (default: none; the model resizes any "
+                             "size to the input size its checkpoint records)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the initial-pose offsets")
 
 
@@ -41,8 +39,6 @@ def _dataset_conf(args: argparse.Namespace, reader) -> dict:
         conf = {k: v for k, v in data.items() if k in reader.default_conf and k != "seed"}
     if args.image_size is not None:
         conf["image_size"] = list(args.image_size)
-    elif not conf.get("image_size"):
-        conf["image_size"] = DEFAULT_IMAGE_SIZE[args.layout]
     conf["seed"] = args.seed
     return conf
 

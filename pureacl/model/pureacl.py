@@ -17,6 +17,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import merge_strict
+from ..data.sample import resize_images
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_errors
 from ..geometry.conventions import wrap_angle
 from .backbone import UNet
@@ -54,6 +55,10 @@ class PureACL(nn.Module):
         # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
         "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0},
         "cov_scale": 1.0,
+        # the input the model was trained at, recorded by the first training forward pass:
+        # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
+        # them), sat_size (px) and sat_mpp (m/px) of the satellite patch (see native_patch)
+        "input": {"image_size": None, "sat_size": None, "sat_mpp": None},
     }
 
     def __init__(self, conf: Mapping[str, Any] | None = None):
@@ -89,9 +94,37 @@ class PureACL(nn.Module):
             raise ValueError(f"images must be [B, N, 3, H, W], got {tuple(images.shape)}")
         dt, dev = images.dtype, images.device
         Tc = batch["T_cam2body"]
-        return (images, Camera(batch["cameras"].data.to(dev, dt)), Pose3(Tc.R.to(dev, dt), Tc.t.to(dev, dt)),
-                batch["sat_image"].to(dev, dt), OrthoCamera(batch["sat_camera"].data.to(dev, dt)),
+        images, cameras = self.fit_images(images, Camera(batch["cameras"].data.to(dev, dt)))
+        sat_image, sat_camera = batch["sat_image"].to(dev, dt), OrthoCamera(batch["sat_camera"].data.to(dev, dt))
+        if self.training:
+            self._record_input(images, sat_image, sat_camera)
+        return (images, cameras, Pose3(Tc.R.to(dev, dt), Tc.t.to(dev, dt)), sat_image, sat_camera,
                 Pose2(batch["T_init"].data.to(dev, dt)))
+
+    @property
+    def image_size(self) -> tuple[int, int] | None:
+        """(W, H) of the ground images the model was trained at; None if never recorded."""
+        size = self.conf["input"]["image_size"]
+        return None if size is None else (int(size[0]), int(size[1]))
+
+    def fit_images(self, images: torch.Tensor, cameras: Camera) -> tuple[torch.Tensor, Camera]:
+        """Ground images ``[B, N, 3, H, W]`` of any size resized to :attr:`image_size`, with their
+        cameras scaled the same way (pixel-centre convention); unchanged when the sizes agree."""
+        size = self.image_size
+        H, W = images.shape[-2:]
+        if size is None or (W, H) == size:
+            return images, cameras
+        B, N = images.shape[:2]
+        return (resize_images(images.flatten(0, 1), size).reshape(B, N, 3, size[1], size[0]),
+                cameras.resize(*size))
+
+    def _record_input(self, images: torch.Tensor, sat_image: torch.Tensor, sat_camera: OrthoCamera) -> None:
+        rec = self.conf["input"]
+        if rec["image_size"] is None:
+            rec["image_size"] = [int(images.shape[-1]), int(images.shape[-2])]
+        if rec["sat_size"] is None:
+            rec["sat_size"] = int(sat_image.shape[-1])
+            rec["sat_mpp"] = float(sat_camera.mpp.reshape(-1)[0])
 
     def extract(self, images, cameras: Camera, T_cam2body: Pose3, sat_image, sat_camera: OrthoCamera,
                 T_init: Pose2):

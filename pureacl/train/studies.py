@@ -20,7 +20,7 @@ from PIL import Image
 from ..config import merge_strict
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
-from ..model.api import RIGS, training_data
+from ..model.api import RIGS, model_from_checkpoint, training_data
 from ..paths import weights_dir
 from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
 from .calibration import calibration_report, fit_scale, map_errors, nees, plot_calibration
@@ -72,12 +72,10 @@ def checkpoint_for(checkpoint: str | Path | None, rig: str) -> Path:
 
 
 def load_for_eval(path: str | Path, model_override: Mapping[str, Any] | None = None) -> tuple[PureACL, dict]:
-    """Model (eval mode) and the checkpoint's ``extra``; ``model_override`` switches inference options."""
+    """Model (eval mode, with its input contract) and the checkpoint's ``extra``; ``model_override``
+    switches inference options."""
     ckpt = read_checkpoint(path)
-    conf = merge_strict(ckpt["conf"], model_override or {})
-    model = PureACL(conf)
-    model.load_state_dict(ckpt["state_dict"])
-    return model.eval(), dict(ckpt.get("extra") or {})
+    return model_from_checkpoint(ckpt, model_override), dict(ckpt.get("extra") or {})
 
 
 def training_data_conf(extra: Mapping[str, Any]) -> dict:

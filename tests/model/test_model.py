@@ -202,7 +202,10 @@ def test_checkpoint_roundtrip_and_missing_weights(build, tmp_path, monkeypatch):
     model.cov_scale.fill_(2.5)
     path = save_checkpoint(tmp_path / "m.pt", model, extra={"step": 7})
     loaded = load_model(path)
-    assert loaded.conf == model.conf and float(loaded.cov_scale) == 2.5
+    strip = lambda conf: {k: v for k, v in conf.items() if k != "input"}  # noqa: E731
+    assert strip(loaded.conf) == strip(model.conf) and float(loaded.cov_scale) == 2.5
+    # never trained: no image size recorded, the satellite patch falls back to 256 px x 0.32 m/px
+    assert loaded.conf["input"] == {"image_size": None, "sat_size": 256, "sat_mpp": 0.32}
     b = build.make_batch(seed=8)
     args = (b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"])
     r1, r2 = localize(model, *args, diagnostics=True), localize(loaded, *args)
@@ -213,7 +216,7 @@ def test_checkpoint_roundtrip_and_missing_weights(build, tmp_path, monkeypatch):
         load_model(rig="surround")
     monkeypatch.setenv("PUREACL_WEIGHTS", str(tmp_path))
     (tmp_path / "pureacl_front.pt").write_bytes(path.read_bytes())
-    assert load_model().conf == model.conf
+    assert strip(load_model().conf) == strip(model.conf)
 
 
 def test_native_patch_follows_the_training_data(tmp_path, monkeypatch):
