@@ -140,6 +140,10 @@ class FusionEngine:
             self._closed.append((self.seg_start, self._graph, self._graph_kinds))   # for whole-log smoothing
         self.seg_start = start
         self.initialized = False
+        old = getattr(self, "backend", None)
+        if old is not None:                  # backend counters accumulate over re-initialisations
+            self._counts["updates_before"] += old.updates
+            self._counts["qr_fallbacks_before"] += old.fallbacks
         self.backend = Backend(self.conf)
         self._buffer: list[_Meas] = []
         self._recent: dict[str, list[_Meas]] = {"visual": [], "gps": []}   # current rejection streaks
@@ -265,8 +269,15 @@ class FusionEngine:
         return self._submit(m)
 
     # decisions -----------------------------------------------------------------------------
-    def _decide(self, accepted: bool, d2: float, thr: float, reason: str, kind: str, key, stamp) -> GateResult:
+    def _decide(self, accepted: bool, d2: float, thr: float, reason: str, kind: str, key, stamp,
+                undo: str | None = None) -> GateResult:
+        """Record one decision; ``undo`` = the reason of an earlier rejection of the same measurement that
+        this decision replaces (a re-initialisation re-decides its streak), so each measurement counts once."""
         r = GateResult(bool(accepted), float(d2), float(thr), reason, kind, key, float(stamp))
+        if undo is not None:
+            self._counts[f"{kind}_rejected"] -= 1
+            self._counts[f"{kind}_{undo}"] -= 1
+            self._counts["redecided"] += 1
         self._counts[f"{kind}_{'accepted' if accepted else 'rejected'}"] += 1
         if len(self._decisions) == self._decisions.maxlen:
             self._counts["decisions_overflow"] += 1     # the caller did not drain decisions(); still counted
@@ -277,7 +288,7 @@ class FusionEngine:
     def _submit(self, m: _Meas) -> GateResult:
         if not self.initialized or m.key < self.seg_start:
             if m.key < self.seg_start:
-                return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp)
+                return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, m.extra.get("decided"))
             self._buffer.append(m)
             self._try_initialize()
             return GateResult(False, float("nan"), float("nan"), "pending", m.kind, m.key, m.stamp)
@@ -285,14 +296,15 @@ class FusionEngine:
 
     def _process(self, m: _Meas) -> GateResult:
         """Gate one measurement against the predicted marginal of its frame, then add it."""
+        undo = m.extra.get("decided")
         if m.key > self._last_key or not self.backend.alive(self.stamps[m.key]):
-            return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp)
+            return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, undo)
         d2, thr = self._gate_stat(m)
         sub = self.conf[m.kind]
         if sub["gate"] and d2 > thr:
             self._rejected.append(m)
             self._recent[m.kind].append(m)
-            result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp)
+            result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp, undo)
             self._check_kidnap()
             return result
         self._recent[m.kind].clear()
@@ -304,7 +316,7 @@ class FusionEngine:
         if self._keeps_graph():
             self._accepted_ids.add((m.kind, m.key, m.stamp))
         self.backend.update(graph, gtsam.Values(), {})
-        return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp)
+        return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp, undo)
 
     def _gate_stat(self, m: _Meas) -> tuple[float, float]:
         x_hat, P = self.backend.estimate(m.key), self.backend.marginal(m.key)
@@ -507,7 +519,7 @@ class FusionEngine:
             self._frozen.pop(k, None)
         buffer = list(r)
         self._reset_segment(start)
-        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason) for m in buffer]
+        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {"decided": "gate"}) for m in buffer]
         self._try_initialize()
 
     def _freeze_all(self) -> None:
@@ -574,8 +586,9 @@ class FusionEngine:
         base = ["frames", "odometry", "odom_late", "initializations", "reinit"] + [
             f"{k}_{s}" for k in ("gps", "visual") for s in ("received", "accepted", "rejected")]
         out = {k: 0 for k in base}
-        out.update(self._counts)
-        out.update(updates=self.backend.updates, qr_fallbacks=self.backend.fallbacks,
+        out.update({k: v for k, v in self._counts.items() if not k.endswith("_before")})
+        out.update(updates=self.backend.updates + self._counts["updates_before"],
+                   qr_fallbacks=self.backend.fallbacks + self._counts["qr_fallbacks_before"],
                    initialized=self.initialized, mode=self.conf["mode"],
                    pending_gps=len(self._pending_gps), buffered=len(self._buffer))
         return out
