@@ -25,6 +25,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--visual", choices=["simulated", "model"], default="simulated",
                         help="simulated PureACL results, or the real model (needs pureacl.model)")
     parser.add_argument("--weights", default=None, help="--visual model: checkpoint (default: shipped weights)")
+    parser.add_argument("--init", choices=["closed_loop", "perturbed"], default="closed_loop",
+                        help="--visual model: start PureACL from the engine's prediction as the service does "
+                             "(default), or from the truth perturbed by +-5 m / +-10 deg (the paper's protocol)")
     parser.add_argument("--outlier-share", type=float, default=None,
                         help="share of PureACL results replaced by outliers")
     parser.add_argument("--out", default=None,
@@ -45,7 +48,10 @@ def _format_table(table: dict, nees: dict, stats: dict) -> str:
               f"re-admitted offline: {stats['offline']['readmitted']}",
               f"NEES (fused online, 3 dof): mean {nees['mean']:.2f} (independent-sample 95% bounds "
               f"[{nees['mean_lo']:.2f}, {nees['mean_hi']:.2f}]); share of frames inside the per-frame 95% bounds "
-              f"[{nees['frame_lo']:.2f}, {nees['frame_hi']:.2f}]: {nees['share_inside']:.3f}"]
+              f"[{nees['frame_lo']:.2f}, {nees['frame_hi']:.2f}]: {nees['share_inside']:.3f}",
+              "mean NEES (3 dof): " + ", ".join(f"{m} {v:.2f}" for m, v in stats["nees_mean"].items()),
+              "PureACL fixes > 1 m off: {wrong} of {fixes}, accepted by fusion: {wrong_accepted}".format(
+                  **stats["visual_wrong_accepted"])]
     return "\n".join(lines)
 
 
@@ -54,12 +60,16 @@ def run(args: argparse.Namespace) -> int:
     if args.outlier_share is not None:
         conf["visual"]["outlier_share"] = args.outlier_share
     drive = read_drive(find_drive(args.dataset, args.drive))
-    visual = None
-    if args.visual == "model":
-        from .model_visual import model_visual  # optional: needs pureacl.model and the drive's frames
+    visual, closed_loop = None, None
+    if args.visual == "model":  # optional: needs pureacl.model and the drive's frames
+        from .model_visual import closed_loop_localizer, model_visual
 
-        visual = model_visual(drive, {"weights": args.weights})
-    res = run_drift(drive, conf, visual)
+        mconf = {"weights": args.weights, "every": conf["visual"]["every"]}
+        if args.init == "closed_loop":
+            closed_loop = closed_loop_localizer(drive, mconf)
+        else:
+            visual = model_visual(drive, mconf)
+    res = run_drift(drive, conf, visual, closed_loop)
     out = Path(args.out) if args.out else (Path(args.json).parent if args.json else Path("drift"))
     out.mkdir(parents=True, exist_ok=True)
     text = _format_table(res.table, res.nees, res.stats)
@@ -74,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {out}/{drive.name}_{{table.md,trajectories.png,errors.png,<method>.tum}} (satellite map: {sat})")
     if args.json:
         payload = {m: {k: res.table[m][k] for k in ("ate_rmse", "rpe_100m", "max")} for m in METHODS}
+        for m, v in res.stats["nees_mean"].items():  # 3-DoF NEES against the truth
+            payload[m]["nees_mean"] = v
         Path(args.json).write_text(json.dumps(payload, indent=1))
         detail = {"table": res.table, "nees": res.nees, "stats": res.stats, "conf": conf}
         Path(args.json).with_suffix(".detail.json").write_text(json.dumps(detail, indent=1, default=str))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import heapq
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
@@ -24,6 +25,9 @@ from .drive import Drive
 from .engine import FusionEngine, default_conf
 from .metrics import nees, summary
 from .smoother import smooth_log
+
+# (engine, frame key, frame stamp) -> a PureACL fix {key, pose [3], cov_map [3, 3], converged} or None
+ClosedLoop = Callable[[FusionEngine, int, float], "dict | None"]
 
 __all__ = ["drift_conf", "simulate_visual", "run_drift", "DriftResult", "dead_reckon"]
 
@@ -93,18 +97,31 @@ def _events(drive: Drive, visual: list[dict] | None, delay: float) -> list[tuple
     return [heapq.heappop(ev) for _ in range(len(ev))]
 
 
-def run_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay: float
-               ) -> tuple[np.ndarray, np.ndarray, FusionEngine]:
-    """Replay; the online estimate of frame k is read once the clock passes ``t_k + delay``."""
+def run_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay: float,
+               closed_loop: ClosedLoop | None = None) -> tuple[np.ndarray, np.ndarray, FusionEngine]:
+    """Replay; the online estimate of frame k is read once the clock passes ``t_k + delay``.
+
+    With ``closed_loop`` (the service's per-frame path), each frame it accepts is localized from
+    the engine's prediction at its stamp, and the fix arrives ``delay`` later; the fixes are
+    appended to ``visual`` (a list the caller passes in, usually empty)."""
     eng = FusionEngine(engine_conf, drive.origin)
     K = len(drive.gt_stamp)
     est, cov = np.full((K, 3), np.nan), np.full((K, 3, 3), np.nan)
     nxt = 0
-    for t, _, _, kind, p in _events(drive, visual, delay):
+    events = _events(drive, None if closed_loop is not None else visual, delay)
+    heapq.heapify(events)
+    while events:
+        t, _, _, kind, p = heapq.heappop(events)
         while nxt < K and drive.gt_stamp[nxt] + delay < t and nxt < len(eng.stamps):
             _read(eng, nxt, est, cov)
             nxt += 1
         _feed(eng, kind, p)
+        if kind == "frame" and closed_loop is not None:
+            k = len(eng.stamps) - 1
+            fix = closed_loop(eng, k, float(p))
+            if fix is not None:
+                visual.append(fix)
+                heapq.heappush(events, (float(p) + delay, 3, k, "visual", fix))
     for k in range(nxt, min(K, len(eng.stamps))):
         _read(eng, k, est, cov)
     return est, cov, eng
@@ -136,24 +153,36 @@ def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float
     return row
 
 
-def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None = None) -> DriftResult:
-    """All five methods on one drive. ``visual`` overrides the simulated PureACL results."""
+def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None = None,
+              closed_loop: ClosedLoop | None = None) -> DriftResult:
+    """All five methods on one drive. ``visual`` overrides the simulated PureACL results;
+    ``closed_loop`` produces them inside the online run instead, from the engine's prediction
+    (as ``pureacl serve`` does; see :func:`fusion.model_visual.closed_loop_localizer`)."""
     conf = merge_strict(drift_conf, conf or {})
     conf["engine"] = _sensor_spec(drive, conf["engine"])
     vc = conf["visual"]
-    visual = simulate_visual(drive, vc) if visual is None else visual
     gt = drive.gt_pose
     traj = {"odometry": dead_reckon(drive, _engine_conf(conf)["odometry"])}
     traj["gps_odometry"], _, _ = _online(drive, None, conf)
+    if closed_loop is not None:
+        visual = []
+        traj["fused_online"], cov, eng = _online(drive, visual, conf, closed_loop)
+    else:
+        visual = simulate_visual(drive, vc) if visual is None else visual
+        traj["fused_online"], cov, eng = _online(drive, visual, conf)
     vis = np.full_like(gt, np.nan)
+    vis_cov = np.full((len(gt), 3, 3), np.nan)
     for m in visual:
-        vis[m["key"]] = m["pose"]
+        vis[m["key"]], vis_cov[m["key"]] = m["pose"], m["cov_map"]
     traj["visual"] = vis
-    traj["fused_online"], cov, eng = _online(drive, visual, conf)
     off = np.full_like(gt, np.nan)
+    off_cov = np.full((len(gt), 3, 3), np.nan)
     try:
         s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
-        off[np.searchsorted(drive.gt_stamp, s)] = poses
+        rows = np.searchsorted(drive.gt_stamp, s)
+        off[rows] = poses
+        if info.get("cov_map") is not None:  # marginals in map axes, where the smoother gives them
+            off_cov[rows] = np.asarray(info.pop("cov_map"))
     except RuntimeError as err:           # e.g. never initialised: reported as NaN rows, not a crash
         info = {"readmitted": 0, "error": str(err)}
     traj["fused_offline"] = off
@@ -163,8 +192,26 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
         k: float("nan") for k in ("mean", "mean_lo", "mean_hi", "frame_lo", "frame_hi", "share_inside")}
     planted = int(sum(m.get("outlier", False) for m in visual))
     stats = {"online": eng.stats(), "offline": info, "outliers_planted": planted,
-             "distance_m": float(drive.path_length()[-1]), "frames": int(len(gt))}
+             "distance_m": float(drive.path_length()[-1]), "frames": int(len(gt)),
+             "nees_mean": {"fused_online": _nees_mean(gt, traj["fused_online"], cov),
+                           "fused_offline": _nees_mean(gt, off, off_cov),
+                           "visual": _nees_mean(gt, vis, vis_cov)},
+             "visual_wrong_accepted": _wrong_accepted(gt, visual, eng)}
     return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)
+
+
+def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:
+    """Mean 3-DoF NEES over the frames that have an estimate and a finite covariance (NaN if none)."""
+    ok = np.isfinite(est).all(1) & np.isfinite(cov.reshape(len(cov), -1)).all(1)
+    return float(nees(gt[ok], est[ok], cov[ok])["mean"]) if ok.any() else float("nan")
+
+
+def _wrong_accepted(gt: np.ndarray, visual: list[dict], eng: FusionEngine, limit_m: float = 1.0) -> dict:
+    """PureACL fixes more than ``limit_m`` off the truth, and how many of them fusion accepted."""
+    last = {d.key: d.accepted for d in eng.decisions() if d.kind == "visual"}  # the final word per fix
+    accepted = {k for k, ok in last.items() if ok}
+    wrong = [m["key"] for m in visual if np.hypot(*(m["pose"][:2] - gt[m["key"], :2])) > limit_m]
+    return {"wrong": len(wrong), "wrong_accepted": sum(k in accepted for k in wrong), "fixes": len(visual)}
 
 
 def _sensor_spec(drive: Drive, engine: dict) -> dict:
@@ -183,8 +230,8 @@ def _engine_conf(conf: dict) -> dict:
     return merge_strict(default_conf, {"record": True, **conf["engine"]})   # the log feeds the offline smoother
 
 
-def _online(drive: Drive, visual, conf: dict):
-    return run_online(drive, visual, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
+def _online(drive: Drive, visual, conf: dict, closed_loop: ClosedLoop | None = None):
+    return run_online(drive, visual, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"], closed_loop)
 
 
 def to_geodetic(origin, traj: np.ndarray) -> np.ndarray:

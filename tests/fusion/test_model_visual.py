@@ -74,3 +74,61 @@ def test_configured_patch_and_off_map_frames(drive, monkeypatch, patch_calls, sh
     assert [m["key"] for m in out] == [0, 2, 4]
     assert set(patch_calls) == {(192, 0.32)}
     assert "skipped 3 of 6 frames" in caplog.text
+
+
+class _Predicting:
+    """An engine stand-in whose prediction is the truth shifted by a known offset."""
+
+    def __init__(self, drive, offset):
+        self.drive, self.offset = drive, np.asarray(offset, float)
+
+    def predict(self, stamp):
+        from pureacl.geometry import Pose2
+
+        k = int(np.argmin(np.abs(np.asarray(self.drive.gt_stamp) - stamp)))
+        return Pose2.from_xyyaw(*(np.asarray(self.drive.gt_pose[k]) + self.offset)), np.eye(3)
+
+
+def test_closed_loop_cuts_the_patch_at_the_engine_prediction(drive, monkeypatch, shipped_front):
+    from fusion.model_visual import closed_loop_localizer
+
+    centres = []
+    real = TileSource.patch
+
+    def recording(self, lat, lon, size_px, mpp, **kw):
+        centres.append(drive.origin.to_enu(lat, lon)[:2])
+        return real(self, lat, lon, size_px, mpp, **kw)
+
+    monkeypatch.setattr(TileSource, "patch", recording)
+    localize = closed_loop_localizer(drive, {"weights": str(shipped_front), "every": 2})
+    eng = _Predicting(drive, [2.0, -1.5, 0.05])
+    fixes = [localize(eng, k, float(t)) for k, t in enumerate(drive.gt_stamp)]
+    assert [f is not None for f in fixes] == [k % 2 == 0 for k in range(FRAMES)]  # every 2nd frame
+    pred = np.asarray(drive.gt_pose)[::2, :2] + [2.0, -1.5]
+    np.testing.assert_allclose(np.asarray(centres), pred, atol=1e-3)  # the patch is cut at the prediction
+    err = [np.hypot(*(f["pose"][:2] - drive.gt_pose[f["key"]][:2])) for f in fixes if f is not None]
+    assert np.median(err) < 1.0  # from a prediction 2.5 m off
+
+
+def test_run_drift_closed_loop_feeds_fixes_through_the_engine(tmp_path):
+    from fusion.drift import run_drift
+    from fusion.synthetic import write_synthetic_drive
+
+    syn = read_drive(write_synthetic_drive(tmp_path, conf={"duration_s": 40.0, "seed": 5}))
+    priors = []
+
+    def oracle(engine, k, stamp):  # a perfect PureACL that records the prior it was given
+        pred = engine.predict(stamp)
+        if pred is None:
+            return None
+        priors.append(k)
+        cov = np.diag([0.2, 0.2, 0.01]) ** 2
+        return {"key": k, "pose": np.asarray(syn.gt_pose[k], float), "cov_map": cov, "converged": True}
+
+    res = run_drift(syn, {"visual": {"delay_s": 0.2}}, closed_loop=oracle)
+    assert priors and priors[0] > 0  # nothing before start-up, then every frame
+    assert np.isnan(res.traj["visual"][: priors[0], 0]).all() and np.isfinite(res.traj["visual"][priors, 0]).all()
+    assert res.table["fused_online"]["ate_rmse"] < 0.5 * res.table["gps_odometry"]["ate_rmse"]
+    nm = res.stats["nees_mean"]
+    assert set(nm) == {"fused_online", "fused_offline", "visual"} and np.isfinite(nm["fused_online"])
+    assert res.stats["visual_wrong_accepted"]["fixes"] == len(priors)
