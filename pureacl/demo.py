@@ -473,10 +473,10 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     from service.localizer import patch_geometry
     from service.vehicles import load_vehicle_setup
 
-    from .data.sample import load_rgb, rgb_to_tensor
+    from .data.sample import read_rgb_uint8
     from .data.tiles import TileSource
     from .geometry import Pose2
-    from .model import load_model, localize, plot_confidence, rig_for
+    from .model import FrameLocalizer, plot_confidence, rig_for
 
     if not visual:
         return None
@@ -486,21 +486,17 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     if ev is None:
         return None
     setup = load_vehicle_setup(svc_conf["vehicles"][VEHICLE], svc_conf)
-    x, y, yaw = v["init"]
-    lat, lon, _ = setup.origin.from_enu(x, y)
     names = setup.rig.names
     size, mpp = patch_geometry(svc_conf["localizer"], rig_for(len(names)))
-    sat, sat_cam = TileSource(setup.tiles, setup.zoom).patch(float(lat), float(lon), size, mpp, origin=setup.origin)
-    images = torch.stack([load_rgb(ev.data["images"][n]) for n in names])
-    model = load_model(checkpoint, rig=rig_for(len(names)))
-    T_init = Pose2(torch.tensor([x, y, yaw], dtype=torch.float32))
-    sat_t = rgb_to_tensor(sat)
-    res = localize(model, images, setup.rig.cameras(), setup.rig.extrinsics(), sat_t,
-                   sat_cam.to("cpu", torch.float32), T_init, diagnostics=True)
+    frame = FrameLocalizer.from_checkpoint(checkpoint, setup.rig, TileSource(setup.tiles, setup.zoom), setup.origin,
+                                           size, mpp)
+    fix = frame.localize({n: read_rgb_uint8(ev.data["images"][n]) for n in names}, np.asarray(v["init"]),
+                         diagnostics=True)
+    res, inputs = fix.result, fix.inputs
     j = int(np.argmin(np.abs(gt_t - v["stamp"])))
     T_gt = Pose2(torch.tensor(gt[j], dtype=torch.float32)[None])
-    fig = plot_confidence(res.diagnostics, images[None], sat_t[None], sat_cam.to("cpu", torch.float32)[None],
-                          pose=res.pose, T_gt=T_gt, camera_names=names)
+    fig = plot_confidence(res.diagnostics, inputs["images"][None], inputs["sat_image"][None],
+                          inputs["sat_camera"][None], pose=res.pose, T_gt=T_gt, camera_names=names)
     fig.suptitle(f"PureACL at t = {v['stamp'] - gt_t[0]:.1f} s: keypoints (top left), confidence maps C, V, O; "
                  "satellite patch centred on the prior (red), estimate (green), truth (cyan)", fontsize=9)
     fig.tight_layout()
