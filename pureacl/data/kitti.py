@@ -29,6 +29,7 @@ from datetime import UTC, datetime
 from functools import lru_cache
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch.utils.data import Dataset
@@ -308,6 +309,21 @@ def freeze_offsets(root: str | Path, split: str, seed: int, out_split: str | Non
 
 
 # dataset -----------------------------------------------------------------------------------------
+def read_ground_mask(path: Path, size_hw) -> torch.Tensor:
+    """int8 [H, W] ground mask from a simulator occluder PNG (0 ground, 1 sky, 2 static, 3 moving):
+    1 on the ground plane, 0 elsewhere, -1 everywhere when the file does not exist; nearest-resized."""
+    H, W = int(size_hw[0]), int(size_hw[1])
+    if not Path(path).exists():
+        return torch.full((H, W), -1, dtype=torch.int8)
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise OSError(f"cannot read mask {path}")
+    if m.shape != (H, W):
+        m = cv2.resize(m, (W, H), interpolation=cv2.INTER_NEAREST)
+    return torch.from_numpy((m == 0).astype(np.int8))
+
+
+
 @lru_cache(maxsize=32)
 def _cached_calib(date_dir: str) -> KittiCalib:
     return load_calib(date_dir)
@@ -332,6 +348,9 @@ class KittiCrossView(Dataset):
         "offset_ranges": {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0},
         "seed": None,               # None: fresh offsets per access; int: reproducible per index
         "require_satellite": True,  # False: no sat_image / sat_camera (e.g. raw KITTI without tiles)
+        # True: add ``ground_mask`` int8 [1, H, W] from ROOT/masks/<date>/<drive>/<frame>.png (simulator:
+        # 1 ground plane, 0 sky or object; -1 everywhere when a frame has no mask file)
+        "masks": False,
     }
 
     def __init__(self, root: str | Path, split: str | Sequence[str], conf: Mapping | None = None):
@@ -373,7 +392,11 @@ class KittiCrossView(Dataset):
             cam = cam.resize(int(size[0]), int(size[1]))
         image = rgb_to_tensor(rgb, size)
         T = calib.T_cam2body(self.conf["camera_height"])
-        return {"images": image[None], "cameras": cam[None], "T_cam2body": Pose3(T.R[None], T.t[None])}
+        out = {"images": image[None], "cameras": cam[None], "T_cam2body": Pose3(T.R[None], T.t[None])}
+        if self.conf["masks"]:
+            out["ground_mask"] = read_ground_mask(self.root / "masks" / e.date / e.drive / f"{e.frame:010d}.png",
+                                                  image.shape[-2:])[None]
+        return out
 
     def _satellite(self, e: SplitEntry, lat: float, T_gt: Pose2) -> dict:
         tile = read_rgb_uint8(self.satmap_path(e))

@@ -53,7 +53,15 @@ class PureACL(nn.Module):
                       "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True},
         # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
         # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
-        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0},
+        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0,
+                 # ground_weight > 0: BCE of O on every ground level against the batch's ground_mask
+                 # (simulator occluder masks; -1 = unknown pixels are ignored)
+                 "ground_weight": 0.0,
+                 # contrast_weight > 0: PAB's ratio term against contrast_poses random wrong poses
+                 # contrast_min_m..contrast_max_m and up to contrast_yaw_deg from the truth, per level:
+                 # rewards a cost landscape whose minimum is sharp at the true pose
+                 "contrast_weight": 0.0, "contrast_poses": 8, "contrast_min_m": 1.0, "contrast_max_m": 5.0,
+                 "contrast_yaw_deg": 10.0},
         "cov_scale": 1.0,
         # the input the model was trained at, recorded by the first training forward pass:
         # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
@@ -215,6 +223,18 @@ class PureACL(nn.Module):
         out["reproj"] = sum(out[f"reproj/{i}"] for i in range(L))
         out["pab"] = sum(out[f"pab/{i}"] for i in range(L))
         out["total"] = lc["reproj_weight"] * out["reproj"] + lc["pab_weight"] * out["pab"]
+        if lc["contrast_weight"] > 0:
+            T_wrong = wrong_poses(T_gt, lc["contrast_poses"], lc["contrast_min_m"], lc["contrast_max_m"],
+                                  math.radians(lc["contrast_yaw_deg"]))
+            for i, prob in enumerate(pred["problems"]):
+                c_gt, _ = evaluate_cost(prob, T_gt, st)
+                c_k = torch.stack([evaluate_cost(prob, T_k, st)[0] for T_k in T_wrong], -1)
+                out[f"contrast/{i}"] = F.softplus(lc["pab_alpha"] * (1 - c_k / c_gt.clamp(min=1e-9)[:, None])).mean(-1)
+            out["contrast"] = sum(out[f"contrast/{i}"] for i in range(L))
+            out["total"] = out["total"] + lc["contrast_weight"] * out["contrast"]
+        if lc["ground_weight"] > 0 and "ground_mask" in batch:
+            out["ground"] = ground_loss(pred["ground_levels"], batch["ground_mask"])
+            out["total"] = out["total"] + lc["ground_weight"] * out["ground"]
         if lc["yaw_lever_m"] > 0:
             for i, T_l in enumerate(pred["T_levels"]):
                 out[f"yaw/{i}"] = lc["yaw_lever_m"] * wrap_angle(T_l.data[..., 2] - T_gt[..., 2]).abs()
@@ -243,6 +263,34 @@ def reprojection_error(p3D_body: torch.Tensor, valid: torch.Tensor, T_est: Pose2
     d = (T_est.transform(p) - T_gt.transform(p)).norm(dim=-1)
     m = valid.to(d.dtype)
     return (d * m).sum(-1) / m.sum(-1).clamp(min=1)
+
+
+def wrong_poses(T_gt: torch.Tensor, K: int, min_m: float, max_m: float, max_yaw: float) -> list[torch.Tensor]:
+    """``K`` poses ``[B, 3]`` around ``T_gt [B, 3]``: translated min_m..max_m in a random direction,
+    rotated uniformly within +-max_yaw (no gradient; a fresh draw per call)."""
+    B = T_gt.shape[0]
+    out = []
+    for _ in range(K):
+        r = min_m + (max_m - min_m) * torch.rand(B, device=T_gt.device, dtype=T_gt.dtype)
+        a = 2 * math.pi * torch.rand(B, device=T_gt.device, dtype=T_gt.dtype)
+        dyaw = (2 * torch.rand(B, device=T_gt.device, dtype=T_gt.dtype) - 1) * max_yaw
+        out.append(T_gt.detach() + torch.stack([r * torch.cos(a), r * torch.sin(a), dyaw], -1))
+    return out
+
+
+def ground_loss(levels, ground_mask: torch.Tensor) -> torch.Tensor:
+    """Per-sample ``[B]`` mean over levels of the BCE of the on-ground confidence O ``[B*N, h, w]``
+    against ``ground_mask`` int8 ``[B, N, H, W]`` (1 ground, 0 not, -1 unknown: ignored)."""
+    B = ground_mask.shape[0]
+    m = ground_mask.flatten(0, 1).unsqueeze(1).float()
+    total = 0
+    for lv in levels:
+        t = F.interpolate(m.to(lv.O.device), size=lv.O.shape[-2:], mode="nearest").squeeze(1)
+        known = (t >= 0).to(lv.O.dtype)
+        bce = F.binary_cross_entropy(lv.O.clamp(1e-4, 1 - 1e-4), t.clamp(min=0).to(lv.O.dtype), reduction="none")
+        per = (bce * known).flatten(1).sum(-1) / known.flatten(1).sum(-1).clamp(min=1)
+        total = total + per.view(B, -1).mean(-1)
+    return total / len(levels)
 
 
 def build_model(conf: Mapping[str, Any] | None = None) -> PureACL:

@@ -98,3 +98,21 @@ def test_collate_types_and_errors():
         collate([one(0), bad])
     with pytest.raises(ValueError):
         collate([])
+
+
+def test_read_ground_mask_maps_simulator_codes_and_resizes(tmp_path):
+    import cv2
+    import numpy as np
+
+    from pureacl.data.kitti import read_ground_mask
+
+    m = np.zeros((4, 8), np.uint8)     # 0 ground
+    m[0] = 1                           # sky
+    m[1, :4] = 2                       # a static object
+    m[2, 6:] = 3                       # a moving car
+    cv2.imwrite(str(tmp_path / "m.png"), m)
+    g = read_ground_mask(tmp_path / "m.png", (4, 8))
+    assert g.dtype == torch.int8 and g.tolist()[0] == [0] * 8 and g[3].tolist() == [1] * 8
+    assert g[1].tolist() == [0] * 4 + [1] * 4 and g[2].tolist() == [1] * 6 + [0] * 2
+    assert read_ground_mask(tmp_path / "m.png", (8, 16)).shape == (8, 16)
+    assert bool((read_ground_mask(tmp_path / "missing.png", (4, 8)) == -1).all())
