@@ -38,6 +38,9 @@ default_conf: dict[str, Any] = {
         "checkpoint": None, "device": "cpu", "threads": None,
         "sat_size": None, "sat_mpp": None,  # satellite patch (px, m/px); None: the checkpoint's training patch
         "every_n": 1,  # localize every n-th camera set; the others are fused from odometry and GPS
+        # before fusion's start-up, run PureACL from the provisional pose (GPS + odometry) when its standard
+        # deviations are within these (m, rad); null: PureACL waits for start-up
+        "startup_prior": None,  # e.g. {max_sigma_xy: 2.0, max_sigma_yaw: 0.1}
         "oracle": {"sigma_xy": 0.3, "sigma_yaw": 0.005, "delay_s": 0.0},
     },
     # fusion.engine.default_conf, with the settings of a long-running service: a fixed-lag window and no

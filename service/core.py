@@ -25,6 +25,7 @@ from pureacl.geometry import GeoOrigin, Pose2
 from .journal import Journal
 from .localizer import Localizer
 from .protocol import BadInput, GpsMsg, OdomMsg
+from .provisional import ProvisionalPose
 
 log = logging.getLogger(__name__)
 
@@ -71,12 +72,19 @@ class VehicleProcessor:
         visual_every: localize every n-th camera set (the others are fused from odometry and GPS).
         engine_factory: builds a fresh engine; when given, an engine exception rebuilds the engine
             from the journal (the failing measurement is dropped and reported as ``internal``).
+        startup_prior: ``(max_sigma_xy m, max_sigma_yaw rad)``: before fusion's start-up, PureACL runs from
+            the provisional pose (GPS + odometry) when its standard deviations are within these; None: never.
     """
 
     def __init__(self, name: str, engine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
-                 max_future_s: float = 60.0, visual_every: int = 1, engine_factory: Callable[[], Any] | None = None):
+                 max_future_s: float = 60.0, visual_every: int = 1, engine_factory: Callable[[], Any] | None = None,
+                 startup_prior: tuple[float, float] | None = None):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
         self.visual_every = max(1, int(visual_every))
+        self.startup_prior = startup_prior
+        self.provisional = ProvisionalPose()
+        self.n_sets = 0  # camera sets added (journaled ones included); GPS anchor frames are not sets
+        self._gps_waiting: list[float] = []  # stamps of GPS fixes newer than the newest frame
         self.engine_factory = engine_factory
         self.pending: list[Output] = []  # outputs recovered by a rebuild, published by the caller
         self.frame_errors: list[BadInput] = []  # localizer errors of fused frames (pop_errors)
@@ -103,7 +111,7 @@ class VehicleProcessor:
                             rec["stamp"], e)
                 self.counters["restore_errors"] += 1
                 continue
-            if rec["type"] == "frame":
+            if rec["type"] == "frame" and not rec.get("anchor"):
                 frames[self._key_map[rec["key"]]] = rec["stamp"]
             self.counters[f"restored_{rec['type']}"] += 1
         self.engine.decisions()
@@ -122,14 +130,22 @@ class VehicleProcessor:
         t, stamp = rec["type"], rec["stamp"]
         if t == "odom":
             self.engine.add_odometry(stamp, rec["v"], rec["yaw_rate"], rec["var_v"], rec["var_w"])
+            self.provisional.on_odom(stamp, rec["v"], rec["yaw_rate"], rec["var_v"], rec["var_w"])
             self.clock.accept("odom", stamp)
         elif t == "gps":
-            self.engine.add_gps(stamp, rec["lat"], rec["lon"], np.asarray(rec["cov"], float))
+            cov = np.asarray(rec["cov"], float)
+            self.engine.add_gps(stamp, rec["lat"], rec["lon"], cov)
+            self.provisional.on_gps(stamp, self.origin.to_enu(rec["lat"], rec["lon"])[:2], cov)
             self.clock.accept("gps", stamp)
+            if not self.engine.stamps or stamp > self.engine.stamps[-1]:
+                self._gps_waiting.append(stamp)
         elif t == "frame":
             self._key_map[rec["key"]] = self.engine.add_frame(stamp)
-            self.clock.accept("frame", stamp)
+            self._gps_waiting = [g for g in self._gps_waiting if g > stamp]
             self.n_frames += 1
+            if not rec.get("anchor"):
+                self.clock.accept("frame", stamp)
+                self.n_sets += 1
         elif t == "visual":
             self.engine.add_visual(self._key_map.get(rec["key"], rec["key"]), _pose2(rec["pose"]),
                                    np.asarray(rec["cov_map"], float), bool(rec["converged"]), rec.get("quality"))
@@ -142,7 +158,8 @@ class VehicleProcessor:
             return BadInput("internal", f"fusion failed: {type(err).__name__}: {err}")
         self.engine = self.engine_factory()
         self.clock = StreamClock(self.clock.max_future_s)
-        self.n_frames, self._key_map = 0, {}
+        self.n_frames, self.n_sets, self._key_map, self._gps_waiting = 0, 0, {}, []
+        self.provisional = ProvisionalPose()
         self.pending += self.restore()
         self.counters["engine_rebuilds"] += 1
         return BadInput("internal", f"fusion failed ({type(err).__name__}: {err}); the measurement was dropped "
@@ -197,14 +214,13 @@ class VehicleProcessor:
 
     def _on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
         self.clock.check("frame", stamp)
-        pred = self.engine.predict(stamp)
-        visual, T_init = None, None
-        if pred is not None and self.n_frames % self.visual_every == 0:
-            T_init = pred[0].data.detach().double().cpu().numpy().reshape(3)
-            visual = self._localize(images, T_init, stamp)
-        else:
+        self._anchor_gps(stamp)
+        T_init = self._prior(stamp) if self.n_sets % self.visual_every == 0 else None
+        visual = self._localize(images, T_init, stamp) if T_init is not None else None
+        if T_init is None:
             self.last_localize_ms = 0.0
         key = self.engine.add_frame(stamp)
+        self._gps_waiting = [g for g in self._gps_waiting if g > stamp]
         recs = [{"type": "frame", "stamp": stamp, "key": key}]
         if visual is not None:
             recs.append({"type": "visual", "stamp": stamp, "key": key, "pose": visual.pose.tolist(),
@@ -213,6 +229,7 @@ class VehicleProcessor:
         self.journal.append(self.name, *recs)
         self.clock.accept("frame", stamp)
         self.n_frames += 1
+        self.n_sets += 1
         outs = []
         if visual is not None:
             gate = self.engine.add_visual(key, _pose2(visual.pose), visual.cov_map, visual.converged, visual.quality)
@@ -221,20 +238,51 @@ class VehicleProcessor:
             self.counters["frames_without_prior"] += 1
         self.counters["frames"] += 1
         self._count_decisions()
-        fused = self._fused_output(key, stamp)
-        if fused is not None:
-            fused.body["timing_ms"] = {"localize": self.last_localize_ms}
-            if self._claim(fused):
-                outs.append(fused)
+        fused = self._fused_output(key, stamp) or self._provisional_output(key, stamp)
+        fused.body["timing_ms"] = {"localize": self.last_localize_ms}
+        if self._claim(fused):
+            outs.append(fused)
         self._snapshot()
         return outs
 
+    def _prior(self, stamp: float) -> np.ndarray | None:
+        """PureACL's prior [3]: fusion's prediction, or before start-up the provisional pose when it is
+        certain enough (``startup_prior``); None: PureACL does not run for this set."""
+        pred = self.engine.predict(stamp)
+        if pred is not None:
+            return pred[0].data.detach().double().cpu().numpy().reshape(3)
+        if self.startup_prior is None:
+            return None
+        pose, cov = self.provisional.pose(stamp)
+        sd = np.sqrt(np.diag(cov))
+        return pose if sd[0] <= self.startup_prior[0] and sd[2] <= self.startup_prior[1] else None
+
+    def _anchor_gps(self, stamp: float) -> None:
+        """Give every waiting GPS fix a frame to attach to: a fix whose nearest frame (the newest one or
+        this set) would lie more than ``gps.max_dt`` away, because the camera frames around it were dropped,
+        gets a frame of its own at its stamp (journaled as an ``anchor`` frame; no pose is published for it)."""
+        max_dt = float(getattr(self.engine, "conf", {}).get("gps", {}).get("max_dt", 0.1))
+        for g in sorted(self._gps_waiting):
+            last = self.engine.stamps[-1] if self.engine.stamps else -math.inf
+            if not last < g < stamp or min(g - last, stamp - g) <= max_dt:
+                continue
+            key = self.engine.add_frame(g)
+            self.journal.append(self.name, {"type": "frame", "stamp": g, "key": key, "anchor": True})
+            self.n_frames += 1
+            self.counters["gps_anchor_frames"] += 1
+
     def _localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float):
         """PureACL at the predicted pose, or None when it fails for this frame (off the map, a localizer
-        error): the error is queued for :meth:`pop_errors` and the frame is still fused (odometry + GPS)."""
+        error, a non-finite result): the error is queued for :meth:`pop_errors` and the frame is still fused
+        (odometry + GPS)."""
         t0 = time.perf_counter()
         try:
-            return self.localizer.localize(images, T_init, stamp)
+            res = self.localizer.localize(images, T_init, stamp)
+            if not (np.isfinite(res.pose).all() and np.isfinite(res.cov_map).all()):
+                raise BadInput("nonfinite", f"PureACL returned a non-finite pose {np.asarray(res.pose).tolist()} "
+                                            "or covariance; the result is rejected and the set fused from odometry "
+                                            "and GPS")
+            return res
         except BadInput as e:  # e.g. map_coverage
             err = e
         except Exception as e:  # a localizer failure leaves the engine untouched: no rebuild
@@ -268,11 +316,21 @@ class VehicleProcessor:
         cov = np.asarray(est[1], float)
         if not (np.isfinite([x, y, yaw]).all() and np.isfinite(cov).all()):
             return None
+        return self._pose_output(key, stamp, np.array([x, y, yaw]), cov, initializing=False)
+
+    def _provisional_output(self, key: int, stamp: float) -> Output:
+        """The pose of a frame fusion has no estimate for yet (before start-up): GPS + odometry."""
+        pose, cov = self.provisional.pose(stamp)
+        self.counters["provisional_poses"] += 1
+        return self._pose_output(key, stamp, pose, cov, initializing=True)
+
+    def _pose_output(self, key: int, stamp: float, pose: np.ndarray, cov: np.ndarray, initializing: bool) -> Output:
+        x, y, yaw = (float(v) for v in pose)
         lat, lon, _ = self.origin.from_enu(x, y)
         return Output("pose/fused", {
             "type": "pose_fused", "vehicle": self.name, "stamp": stamp, "key": key, "x": x, "y": y, "yaw": yaw,
-            "lat": float(lat), "lon": float(lon), "cov": cov.tolist(), "cov_frame": "map",
-            "frame": "enu", "origin": self.origin.to_dict()})
+            "lat": float(lat), "lon": float(lon), "cov": np.asarray(cov, float).tolist(), "cov_frame": "map",
+            "frame": "enu", "origin": self.origin.to_dict(), "initializing": initializing})
 
     def _visual_body(self, stamp: float, visual, T_init: np.ndarray, gate) -> dict:
         accepted = bool(getattr(gate, "accepted", False))

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,6 +22,7 @@ import cv2
 import numpy as np
 
 SCHEMA_VERSION = 1
+MAX_JSON_DEPTH = 8  # deepest nesting a header may have (a 3x3 matrix inside an object is 3)
 RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
 CODED_ENCODINGS = ("jpeg", "png")
 
@@ -114,24 +117,42 @@ def pack(header: dict[str, Any], body: bytes = b"") -> bytes:
 
 
 def unpack(payload: bytes, expect_type: str, max_bytes: int) -> tuple[dict[str, Any], bytes]:
-    """Wire bytes -> (header, body); checks size, JSON, schema version and type."""
+    """Wire bytes -> (header, body); checks size, JSON (nesting at most :data:`MAX_JSON_DEPTH`),
+    schema version (an integer, never a bool) and type."""
     if len(payload) > max_bytes:
         raise BadInput("oversized", f"{expect_type} payload of {len(payload)} bytes exceeds the limit {max_bytes}")
     head, _, body = bytes(payload).partition(b"\n")
+    depth = json_depth(head)
+    if depth > MAX_JSON_DEPTH:
+        raise BadInput("malformed", f"{expect_type} header nests {depth} levels deep (limit {MAX_JSON_DEPTH})")
     try:
         header = json.loads(head.decode("utf-8"), parse_constant=_reject_constant)
     except BadInput:
         raise
-    except (UnicodeDecodeError, json.JSONDecodeError, ValueError) as e:
+    except (UnicodeDecodeError, json.JSONDecodeError, ValueError, RecursionError) as e:
         raise BadInput("malformed", f"{expect_type} header is not JSON: {e}") from None
     if not isinstance(header, dict):
         raise BadInput("malformed", f"{expect_type} header is not a JSON object")
-    if header.get("schema") != SCHEMA_VERSION:
-        raise BadInput("schema_version", f"{expect_type} has schema version {header.get('schema')!r}, "
-                                         f"this service speaks {SCHEMA_VERSION}")
+    schema = header.get("schema")
+    if type(schema) is not int or schema != SCHEMA_VERSION:
+        raise BadInput("schema_version", f"{expect_type} has schema version {schema!r}, "
+                                         f"this service speaks {SCHEMA_VERSION} (an integer)")
     if header.get("type") != expect_type:
         raise BadInput("malformed", f"expected type {expect_type!r}, got {header.get('type')!r}")
     return header, body
+
+
+_JSON_STRING = re.compile(rb'"(?:[^"\\]|\\.)*"')
+
+
+def json_depth(text: bytes) -> int:
+    """Deepest ``[``/``{`` nesting of a JSON text (brackets inside strings do not count); linear time,
+    no recursion, so a hostile header cannot exhaust the stack of the parser that follows."""
+    a = np.frombuffer(_JSON_STRING.sub(b'""', bytes(text)), np.uint8)
+    if a.size == 0:
+        return 0
+    step = np.isin(a, (0x5B, 0x7B)).astype(np.int32) - np.isin(a, (0x5D, 0x7D)).astype(np.int32)
+    return int(np.cumsum(step).max(initial=0))
 
 
 def _reject_constant(name: str) -> float:
@@ -148,16 +169,31 @@ def _number(header: dict, key: str, what: str) -> float:
     return value
 
 
-def _matrix(header: dict, key: str, n: int, what: str) -> np.ndarray:
-    value = header.get(key)
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise BadInput("malformed", f"{what}.{key} must be a {n}x{n} matrix") from None
-    if m.shape != (n, n):
-        raise BadInput("malformed", f"{what}.{key} must be {n}x{n}, got shape {m.shape}")
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+def _strict_array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
+    """Nested JSON lists of numbers (bools and strings refused) of exactly ``shape`` -> float64 array."""
+    rows = value if isinstance(value, list) else None
+    if rows is None or len(rows) != shape[0] or not all(
+            isinstance(r, list) and len(r) == shape[1] and all(_is_number(v) for v in r) for r in rows):
+        raise BadInput("malformed", f"{what} must be a {shape[0]}x{shape[1]} list of numbers, got {value!r:.80}")
+    m = np.asarray(rows, dtype=np.float64)
     if not np.isfinite(m).all():
-        raise BadInput("nonfinite", f"{what}.{key} has non-finite entries")
+        raise BadInput("nonfinite", f"{what} has non-finite entries")
+    return m
+
+
+def _integer(header: dict, key: str, what: str) -> int:
+    value = header.get(key)
+    if type(value) is not int:
+        raise BadInput("malformed", f"{what}.{key} must be an integer, got {value!r}")
+    return value
+
+
+def _matrix(header: dict, key: str, n: int, what: str) -> np.ndarray:
+    m = _strict_array(header.get(key), (n, n), f"{what}.{key}")
     if not np.allclose(m, m.T, atol=1e-9) or np.linalg.eigvalsh(m).min() <= 0:
         raise BadInput("malformed", f"{what}.{key} is not symmetric positive definite")
     return m
@@ -227,7 +263,9 @@ def encode_image(stamp: float, camera: str, image_rgb: np.ndarray, encoding: str
 
 def decode_image(payload: bytes, limits: Limits) -> ImageMsg:
     """Wire bytes -> :class:`ImageMsg` (RGB uint8); rejects corrupt, truncated or mis-sized images."""
-    return decode_image_body(*parse_image_header(payload, limits), limits)
+    header, body = parse_image_header(payload, limits)
+    check_image_body(header, body)
+    return decode_image_body(header, body, limits)
 
 
 def parse_image_header(payload: bytes, limits: Limits) -> tuple[dict[str, Any], bytes]:
@@ -237,9 +275,7 @@ def parse_image_header(payload: bytes, limits: Limits) -> tuple[dict[str, Any], 
     camera = header.get("camera")
     if not isinstance(camera, str) or not camera:
         raise BadInput("malformed", "image.camera must be a non-empty string")
-    w, h = header.get("width"), header.get("height")
-    if not (isinstance(w, int) and isinstance(h, int)) or isinstance(w, bool) or isinstance(h, bool):
-        raise BadInput("malformed", "image.width and image.height must be integers")
+    w, h = _integer(header, "width", "image"), _integer(header, "height", "image")
     if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side):
         raise BadInput("image_size", f"image size {w}x{h} outside 1..{limits.max_image_side}")
     enc = header.get("encoding")
@@ -247,6 +283,66 @@ def parse_image_header(payload: bytes, limits: Limits) -> tuple[dict[str, Any], 
         raise BadInput("image_encoding", f"unknown image encoding {enc!r}; use one of "
                                          f"{sorted(RAW_ENCODINGS) + list(CODED_ENCODINGS)}")
     return header, body
+
+
+def check_image_body(header: dict[str, Any], body: bytes) -> None:
+    """Cheap body checks at arrival, before the image enters the ring (no pixel decoding): a raw body
+    has exactly width x height x channels bytes; a coded body is present, starts and ends like its
+    format and declares the header's size in its own frame header (PNG IHDR, JPEG SOFn)."""
+    enc, w, h = header["encoding"], header["width"], header["height"]
+    if enc in RAW_ENCODINGS:
+        c = RAW_ENCODINGS[enc]
+        if len(body) != w * h * c:
+            raise BadInput("image_size", f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
+        return
+    if not body:
+        raise BadInput("image_decode", f"{enc} image has no body (the header must be followed by a newline "
+                                       "and the coded file)")
+    _check_coded_markers(body, enc)
+    size = _png_size(body) if enc == "png" else _jpeg_size(body)
+    if size != (w, h):
+        raise BadInput("image_size", f"{enc} body is {size[0]}x{size[1]}, header says {w}x{h}")
+
+
+def _check_coded_markers(body: bytes, enc: str) -> None:
+    magic = {"jpeg": b"\xff\xd8", "png": b"\x89PNG\r\n\x1a\n"}[enc]
+    if not body.startswith(magic):
+        raise BadInput("image_decode", f"body is not a {enc} stream")
+    if enc == "jpeg" and not body.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise BadInput("image_decode", "jpeg stream is truncated (no end-of-image marker)")
+    if enc == "png" and b"IEND" not in body[-16:]:
+        raise BadInput("image_decode", "png stream is truncated (no IEND chunk)")
+
+
+def _png_size(body: bytes) -> tuple[int, int]:
+    if len(body) < 24 or body[12:16] != b"IHDR":
+        raise BadInput("image_decode", "png stream has no IHDR chunk")
+    w, h = struct.unpack(">II", body[16:24])
+    return int(w), int(h)
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _jpeg_size(body: bytes) -> tuple[int, int]:
+    """Width and height from the first SOFn segment (walks the segment headers, not the entropy data)."""
+    i, n = 2, len(body)
+    for _ in range(4096):  # segments before the frame header: a handful in practice
+        while i < n and body[i] == 0xFF and i + 1 < n and body[i + 1] == 0xFF:
+            i += 1  # fill bytes
+        if i + 4 > n or body[i] != 0xFF:
+            break
+        marker = body[i + 1]
+        if marker in _JPEG_SOF:
+            if i + 9 > n:
+                break
+            h, w = struct.unpack(">HH", body[i + 5:i + 9])
+            return int(w), int(h)
+        if 0xD0 <= marker <= 0xD9 or marker == 0x01:
+            i += 2
+            continue
+        i += 2 + struct.unpack(">H", body[i + 2:i + 4])[0]
+    raise BadInput("image_decode", "jpeg stream has no frame header (SOF)")
 
 
 def decode_image_body(header: dict[str, Any], body: bytes, limits: Limits) -> ImageMsg:
@@ -269,13 +365,7 @@ def _decode_raw(body: bytes, enc: str, w: int, h: int) -> np.ndarray:
 
 
 def _decode_coded(body: bytes, enc: str) -> np.ndarray:
-    magic = {"jpeg": b"\xff\xd8", "png": b"\x89PNG"}[enc]
-    if not body.startswith(magic):
-        raise BadInput("image_decode", f"body is not a {enc} stream")
-    if enc == "jpeg" and not body.rstrip(b"\x00").endswith(b"\xff\xd9"):
-        raise BadInput("image_decode", "jpeg stream is truncated (no end-of-image marker)")
-    if enc == "png" and b"IEND" not in body[-16:]:
-        raise BadInput("image_decode", "png stream is truncated (no IEND chunk)")
+    _check_coded_markers(body, enc)
     img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
         raise BadInput("image_decode", f"corrupt {enc} image")
@@ -329,14 +419,9 @@ def decode_calibration(payload: bytes, limits: Limits) -> CalibrationMsg:
     camera = header.get("camera")
     if not isinstance(camera, str) or not camera:
         raise BadInput("malformed", "calibration.camera must be a non-empty string")
-    try:
-        K = np.asarray(header["K"], float)
-        T = np.asarray(header["T_cam2body"], float)
-        w, h = int(header["width"]), int(header["height"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise BadInput("malformed", f"calibration: {e}") from None
-    if K.shape != (3, 3) or T.shape != (4, 4) or not (np.isfinite(K).all() and np.isfinite(T).all()):
-        raise BadInput("malformed", "calibration needs a finite 3x3 K and 4x4 T_cam2body")
+    K = _strict_array(header.get("K"), (3, 3), "calibration.K")
+    T = _strict_array(header.get("T_cam2body"), (4, 4), "calibration.T_cam2body")
+    w, h = _integer(header, "width", "calibration"), _integer(header, "height", "calibration")
     if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side) or K[0, 0] <= 0 or K[1, 1] <= 0:
         raise BadInput("malformed", "calibration size or focal length invalid")
     return CalibrationMsg(camera, K, w, h, T)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import queue
 import threading
 import time
@@ -64,9 +65,10 @@ def build_processor(name: str, setup: VehicleSetup, conf: dict, journal: Journal
     """One vehicle's processor (fusion engine, localizer, journal) as the service builds it; the
     offline reference (:func:`service.offline.process_drive`) uses the same construction."""
     make_engine = _bind(engine_factory or default_engine_factory, name, setup, conf)
+    sp = conf["localizer"]["startup_prior"]
     return VehicleProcessor(name, make_engine(), (localizer_factory or default_localizer_factory)(name, setup, conf),
                             setup.origin, journal, conf["limits"]["max_future_s"], conf["localizer"]["every_n"],
-                            make_engine)
+                            make_engine, None if sp is None else (sp["max_sigma_xy"], sp["max_sigma_yaw"]))
 
 
 @dataclass
@@ -92,14 +94,59 @@ class VehicleWorker:
         self.latency_ms: deque = deque(maxlen=svc.conf["status"]["latency_window"])
         self.compute_ms: deque = deque(maxlen=svc.conf["status"]["latency_window"])
         self.errors: Counter = Counter()
+        self._arrival_lock = threading.Lock()
+        self._last_arrival: dict[str, float] = {}  # newest accepted image stamp per camera
         self.bad_images = 0
         self.sets_handled = 0  # camera sets taken (processed or rejected), for lockstep replays
         self.thread = threading.Thread(target=self._run, name=f"pureacl-{name}", daemon=True)
 
-    # called from zenoh callbacks: enqueue only ---------------------------------------------
+    # called from zenoh callbacks: validate the header, enqueue ----------------------------------
     def put_image(self, camera: str, payload: bytes, key: str, ros: bool) -> None:
-        self.rings[camera].push((payload, key, time.monotonic(), ros))
+        """Check an image when it arrives (header, size, encoding, body length, stamp order: no pixel
+        decoding for native images) and ring it; a rejected image is answered at once with one error."""
+        stamp = None
+        try:
+            header, body = self._arrival_header(camera, payload, ros)
+            stamp = header["stamp"]
+            with self._arrival_lock:
+                self._check_stamp(camera, stamp)
+                self._last_arrival[camera] = stamp
+        except P.BadInput as e:
+            self.bad_images += 1
+            self.svc.report(self.name, e.code, e.message, key, stamp)
+            return
+        self.rings[camera].push(Frame(camera, stamp, (header, body, key, ros), time.monotonic()))
         self.wake.set()
+
+    def _arrival_header(self, camera: str, payload: bytes, ros: bool) -> tuple[dict, object]:
+        if ros:
+            stamp, frame_id, rgb = ros2.cdr_to_image(payload)
+            if not math.isfinite(stamp):
+                raise P.BadInput("nonfinite", f"ROS image stamp is {stamp}")
+            header = {"stamp": stamp, "camera": camera, "width": rgb.shape[1], "height": rgb.shape[0]}
+            body = rgb
+        else:
+            header, body = P.parse_image_header(payload, self.svc.limits)
+            if header["camera"] != camera:
+                raise P.BadInput("unknown_camera", f"image header camera {header['camera']!r} published on the key "
+                                                   f"of camera {camera!r}")
+        w, h = self.rig.size[camera]
+        if (header["width"], header["height"]) != (w, h):
+            raise P.BadInput("image_size", f"camera {camera} image is {header['width']}x{header['height']}, "
+                                           f"calibrated for {w}x{h}")
+        if not ros:
+            P.check_image_body(header, body)
+        return header, body
+
+    def _check_stamp(self, camera: str, stamp: float) -> None:
+        prev = self._last_arrival.get(camera)
+        if prev is not None and stamp <= prev:
+            raise P.BadInput("stamp_backwards", f"camera {camera} image stamp {stamp:.6f} is not after the previous "
+                                                f"{prev:.6f}")
+        newest, limit = self.proc.clock.newest, self.proc.clock.max_future_s
+        if newest is not None and stamp > newest + limit:
+            raise P.BadInput("stamp_future", f"camera {camera} image stamp {stamp:.3f} lies {stamp - newest:.1f} s "
+                                             f"after the newest stamp (limit {limit} s)")
 
     def put(self, item: _Item) -> None:
         self.fifo.put(item)
@@ -129,6 +176,9 @@ class VehicleWorker:
                 self._handle(item)
             except P.BadInput as e:
                 self.svc.report(self.name, e.code, e.message, item.key)
+            except Exception as e:  # a bug on one input: answer it on its own key and go on
+                log.exception("worker %s: %s on %s", self.name, item.stream, item.key)
+                self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", item.key)
 
     def _handle(self, item: _Item) -> None:
         lim = self.svc.limits
@@ -155,26 +205,9 @@ class VehicleWorker:
             self.proc.localizer.set_rig(self.rig)
 
     def _collect_images(self) -> None:
-        for cam, ring in self.rings.items():
-            for payload, key, arrival, ros in ring.drain():
-                try:
-                    header, body = self._image_header(payload, ros)
-                except P.BadInput as e:
-                    self.svc.report(self.name, e.code, e.message, key)
-                    self.bad_images += 1
-                    continue
-                if not ros and header["camera"] != cam:
-                    self.svc.report(self.name, "unknown_camera", f"image header camera {header['camera']!r} "
-                                                                 f"published on the key of camera {cam!r}", key)
-                    self.bad_images += 1
-                    continue
-                self.assembler.add(Frame(cam, header["stamp"], (header, body, key, ros), arrival))
-
-    def _image_header(self, payload: bytes, ros: bool) -> tuple[dict, object]:
-        if not ros:
-            return P.parse_image_header(payload, self.svc.limits)
-        stamp, frame_id, rgb = ros2.cdr_to_image(payload)
-        return {"stamp": stamp, "camera": frame_id, "width": rgb.shape[1], "height": rgb.shape[0]}, rgb
+        for ring in self.rings.values():
+            for frame in ring.drain():
+                self.assembler.add(frame)
 
     def _process_newest_set(self) -> None:
         found = self.assembler.newest()
@@ -187,8 +220,13 @@ class VehicleWorker:
         if wait > 0 and (last_odom is None or last_odom < stamp) and time.monotonic() - oldest < wait:
             return  # odometry for this stamp is probably still on its way
         self.assembler.take(stamp, frames)
+        key = frames[self.rig.names[0]].payload[2]
         try:
-            images = {c: self._decode(f) for c, f in frames.items()}
+            images = {}
+            for c, f in frames.items():
+                key = f.payload[2]
+                images[c] = self._decode(f)
+            key = frames[self.rig.names[0]].payload[2]
             t0 = time.monotonic()
             outs = self.proc.on_camera_set(stamp, images)
             self.compute_ms.append(1e3 * (time.monotonic() - t0))
@@ -196,10 +234,10 @@ class VehicleWorker:
             if any(o.stream == "pose/fused" for o in outs):
                 self.latency_ms.append(1e3 * (time.monotonic() - max(f.arrival for f in frames.values())))
         except P.BadInput as e:
-            self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
+            self.svc.report(self.name, e.code, e.message, key, stamp)
         finally:
             for e in self.proc.pop_errors():  # PureACL failed (e.g. map_coverage) but the frame was fused
-                self.svc.report(self.name, e.code, e.message, self.keys.image(self.rig.names[0]), stamp)
+                self.svc.report(self.name, e.code, e.message, key, stamp)
             self.sets_handled += 1
 
     def _decode(self, f: Frame) -> np.ndarray:
@@ -212,9 +250,17 @@ class VehicleWorker:
         return image
 
     def _publish(self, outs: list[Output]) -> None:
+        """Publish each output on its own: one that cannot be encoded (the encoder refuses NaN and
+        infinity) is reported as ``internal`` and never keeps the others from going out."""
         for o in outs:
             key = self.keys.pose_fused if o.stream == "pose/fused" else self.keys.pose_visual
-            self.svc.session.put(key, P.pack(o.body))
+            try:
+                payload = P.pack(o.body)
+            except ValueError as e:
+                self.svc.report(self.name, "internal", f"{o.stream} at {o.body.get('stamp')} not published: {e}",
+                                key, o.body.get("stamp"))
+                continue
+            self.svc.session.put(key, payload)
             if o.stream == "pose/fused":
                 self.svc.publish_ros_pose(self.name, o.body)
 

@@ -23,6 +23,7 @@ localizer:
   sat_size: null             # satellite patch side (px) cut around the predicted pose
   sat_mpp: null              # its resolution (m/px); null: the checkpoint's training patch
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
+  startup_prior: null        # e.g. {max_sigma_xy: 2.0, max_sigma_yaw: 0.1}: PureACL before start-up from GPS+odometry
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
 fusion:                      # fusion.engine.default_conf keys; the service defaults to:
   mode: fixed_lag            # bounded memory for a long-running service

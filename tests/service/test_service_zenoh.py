@@ -198,8 +198,10 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
         pubs = {k: client.declare_publisher(k) for k in keys}
         assert wait_until(lambda: all(p.matching_status.matching for p in pubs.values()), 20), \
             "the service never subscribed to its ROS 2 topics"
+        n_gps = 0
         for ev in events(drive1):
             d = ev.data
+            n_gps += ev.kind == "gps"
             if ev.kind == "odom":
                 key = ros2.topic_key(7, topics["odom"], ros2.ODOMETRY)
                 buf = ros2.odometry_to_cdr(ev.stamp, "odom", "base_link", 0, 0, 0, d["v"], d["yaw_rate"],
@@ -213,15 +215,16 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
                 rgb = cv2.cvtColor(cv2.imread(str(d["images"]["front"])), cv2.COLOR_BGR2RGB)
                 buf = ros2.image_to_cdr(ev.stamp, "front_optical", rgb)
             pubs[key].put(buf, attachment=ros2.Attachment(1, 0, bytes(16)).encode())
-            if ev.kind not in ("odom", "gps") and done.wait(0.1):
+            if ev.kind not in ("odom", "gps") and n_gps and done.wait(0.1):
                 break  # paced by an event wait: the pose subscriber's declaration has time to reach the service
         assert done.wait(20), "no PoseWithCovarianceStamped from ROS 2 inputs"
     finally:
         sub.undeclare()
     (stamp, frame, x, y, yaw, cov), att = got[-1]
     assert frame == "map" and np.all(np.linalg.eigvalsh(cov) > 0) and att.sequence_number >= 1
+    assert wait_until(lambda: _status(client)["vehicles"]["car1"]["counters"].get("gps", 0) > 0)
     st = _status(client)["vehicles"]["car1"]
-    assert st["counters"]["odom"] > 0 and st["counters"]["gps"] > 0 and st["counters"]["frames"] > 0
+    assert st["counters"]["odom"] > 0 and st["counters"]["frames"] > 0
 
 
 def test_calibration_message_updates_the_rig(endpoint, client, drive1, make_conf, running, errors, wait_until):
