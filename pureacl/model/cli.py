@@ -60,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     T_gt = b["T_gt"]
     err, err0 = pose_errors(res.pose, T_gt), pose_errors(b["T_init"], T_gt)
     std = res.cov_body[0].diagonal().clamp(min=0).sqrt()
-    q = {k: float(v[0]) for k, v in res.quality.items()}
+    q = {k: float(v[0]) for k, v in res.quality.items() if v[0].numel() == 1}
     print(f"frame {args.index} of {args.layout}:{args.split} ({sample['meta'].get('name', '')})")
     print(f"  initial   {_fmt_pose(b['T_init'])}")
     print(f"  estimated {_fmt_pose(res.pose)}")

@@ -168,7 +168,7 @@ class FrameLocalizer:
         res = localize(self.model, ims, cams, self.T_cam2body, sat_t, sat_cam, T0, diagnostics=diagnostics)
         pose = res.pose.data[0].detach().double().cpu().numpy()
         cov = res.cov_map[0].detach().double().cpu().numpy()
-        q = {k: float(v[0]) for k, v in res.quality.items()}
+        q = {k: float(v[0]) for k, v in res.quality.items() if v[0].numel() == 1}
         finite = bool(np.isfinite(pose).all() and np.isfinite(cov).all()
                       and all(math.isfinite(v) for v in q.values()))
         converged = bool(q.pop("converged", 1.0)) and finite

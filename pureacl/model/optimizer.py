@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
-from ..geometry import J_project_ground_to_sat, OrthoCamera, Pose2, wrap_angle
+from ..geometry import J_project_ground_to_sat, OrthoCamera, Pose2, body_to_plane, wrap_angle
 from .keypoints import sample_maps
 
 DIAG_EPS = 1e-9
@@ -392,3 +392,80 @@ def cov_map_to_body(cov_map: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
 def wrap_pose(T: torch.Tensor) -> torch.Tensor:
     """``[B, 3]`` with the yaw wrapped to [-pi, pi)."""
     return torch.cat([T[:, :2], wrap_angle(T[:, 2:])], -1)
+
+
+@dataclass
+class BasinResult:
+    """Dense search of one level's cost over a pose window around a prior.
+
+    ``T_best [B, 3]`` the grid pose of least cost; ``cost_best [B]``; ``margin [B]`` the relative
+    gap ``(c_2 - c_best) / c_best`` to the best pose outside the best basin (farther than the
+    separation in position or yaw); ``cov [B, 3, 3]`` the second moments of the grid poses about
+    ``T_best`` under ``exp(-(c - c_best) / (temperature c_best))`` (map axes); ``costs [B, G]``
+    and ``poses [B, G, 3]`` the whole landscape.
+    """
+
+    T_best: torch.Tensor
+    cost_best: torch.Tensor
+    margin: torch.Tensor
+    cov: torch.Tensor
+    costs: torch.Tensor
+    poses: torch.Tensor
+
+
+def pose_grid(T_init: torch.Tensor, xy_m: float, xy_step_m: float, yaw_rad: float, yaw_step_rad: float
+              ) -> torch.Tensor:
+    """``[B, G, 3]`` poses ``T_init + (dx, dy, dyaw)`` on a regular grid over ``+-xy_m`` (map axes)
+    and ``+-yaw_rad``, the prior itself included."""
+    def axis(half: float, step: float) -> torch.Tensor:
+        n = max(int(round(half / step)), 0) if step > 0 else 0
+        return torch.arange(-n, n + 1, dtype=T_init.dtype, device=T_init.device) * (step if n else 0.0)
+
+    dx, dyaw = axis(xy_m, xy_step_m), axis(yaw_rad, yaw_step_rad)
+    gx, gy, gt = torch.meshgrid(dx, dx, dyaw, indexing="ij")
+    offsets = torch.stack([gx.reshape(-1), gy.reshape(-1), gt.reshape(-1)], -1)
+    return T_init[:, None, :] + offsets[None]
+
+
+def grid_costs(problem: LevelProblem, poses: torch.Tensor, st: LMSettings) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean weighted robust cost ``[B, G]`` (as :func:`evaluate_cost`) and point counts ``[B, G]``
+    at ``poses [B, G, 3]``, in one batched lookup."""
+    B, G, _ = poses.shape
+    P = problem.p3D_body.shape[1]
+    sat, D = problem.sat, problem.sat.dim
+    p_plane = body_to_plane(problem.p3D_body)[:, None]                  # [B, 1, P, 2]
+    c, s = torch.cos(poses[..., 2:3]), torch.sin(poses[..., 2:3])       # [B, G, 1]
+    x = c * p_plane[..., 0] - s * p_plane[..., 1] + poses[..., 0:1]
+    y = s * p_plane[..., 0] + c * p_plane[..., 1] + poses[..., 1:2]
+    p2D = sat.camera.world2image(torch.stack([x, y], -1).reshape(B, G * P, 2))
+    maps = torch.cat([sat.maps[:, :D], sat.maps[:, -1:]], 1)
+    vals = sample_maps(maps, p2D, padding="zeros").view(B, G, P, D + 1)
+    if sat.grad_mode != "central":
+        inside = sat.camera.in_image(p2D).view(B, G, P)
+    else:
+        inside = torch.ones(B, G, P, dtype=torch.bool, device=poses.device)
+    w = vals[..., -1] * problem.w_grd[:, None] * (inside & problem.valid[:, None])
+    rho, _ = robust_cost(((vals[..., :D] - problem.f_grd[:, None]) ** 2).sum(-1), st.robust, st.robust_scale)
+    n = (w > 0).sum(-1)
+    return (w * rho).sum(-1) / n.clamp(min=1), n
+
+
+def basin_search(problem: LevelProblem, T_init: torch.Tensor, st: LMSettings, xy_m: float = 6.0,
+                 xy_step_m: float = 1.0, yaw_rad: float = 0.26, yaw_step_rad: float = 0.044,
+                 sep_m: float = 2.0, sep_rad: float = 0.09, temperature: float = 0.05) -> BasinResult:
+    """Dense cost over the prior's window (:func:`pose_grid`), its best pose and its landscape."""
+    poses = pose_grid(T_init, xy_m, xy_step_m, yaw_rad, yaw_step_rad)
+    costs, n = grid_costs(problem, poses, st)
+    costs = torch.where(n >= st.min_points, costs, torch.full_like(costs, float("inf")))
+    c_best, i_best = costs.min(-1)
+    T_best = poses.gather(1, i_best[:, None, None].expand(-1, 1, 3))[:, 0]
+    d = poses - T_best[:, None]
+    d = torch.cat([d[..., :2], wrap_angle(d[..., 2:])], -1)
+    far = (d[..., :2].norm(dim=-1) > sep_m) | (d[..., 2].abs() > sep_rad)
+    c_far = torch.where(far, costs, torch.full_like(costs, float("inf"))).min(-1)[0]
+    scale = c_best.clamp(min=1e-9)
+    margin = (c_far - c_best) / scale
+    logits = -(costs - c_best[:, None]) / (temperature * scale[:, None])
+    p = torch.softmax(torch.where(torch.isfinite(logits), logits, torch.full_like(logits, -1e30)), -1)
+    cov = torch.einsum("bg,bgi,bgj->bij", p, d, d)
+    return BasinResult(T_best, c_best, margin, cov, costs, poses)

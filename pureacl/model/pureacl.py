@@ -25,8 +25,10 @@ from .embedding import ground_embedding, satellite_embedding
 from .fusion import fuse_levels
 from .keypoints import candidate_mask, detect_keypoints, merged_confidence
 from .optimizer import (
+    BasinResult,
     LevelProblem,
     LMSettings,
+    basin_search,
     cov_map_to_body,
     covariance,
     evaluate_cost,
@@ -50,7 +52,11 @@ class PureACL(nn.Module):
         "fusion": {"mode": "max"},  # max | mean
         "optimizer": {"iterations": 20, "train_iterations": 5, "damping": 0.01, "learn_damping": True,
                       "robust": "cauchy", "robust_scale": 0.25, "grad_mode": "central", "early_stop": True,
-                      "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True},
+                      "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True,
+                      # inference only: dense cost search over the prior's window on the coarsest
+                      # level; the LM starts in its best basin, its landscape feeds the covariance
+                      "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.0, "yaw_deg": 15.0,
+                                "yaw_step_deg": 2.5, "sep_m": 2.0, "sep_deg": 5.0, "temperature": 0.05}},
         # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
         # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
         "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0,
@@ -63,6 +69,10 @@ class PureACL(nn.Module):
                  "contrast_weight": 0.0, "contrast_poses": 8, "contrast_min_m": 1.0, "contrast_max_m": 5.0,
                  "contrast_yaw_deg": 10.0},
         "cov_scale": 1.0,
+        # the calibrated uncertainty (pureacl eval --study calibrate): cov_map = cov_scale * Sigma_LM
+        # + basin_weight * Sigma_basin, and quality.inlier_prob = sigmoid(coef . features + bias)
+        # over INLIER_FEATURES (an empty coef: no inlier model)
+        "uncertainty": {"basin_weight": 0.0, "inlier_coef": [], "inlier_bias": 0.0},
         # the input the model was trained at, recorded by the first training forward pass:
         # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
         # them), sat_size (px) and sat_mpp (m/px) of the satellite patch (see native_patch)
@@ -183,22 +193,53 @@ class PureACL(nn.Module):
         iters = o["train_iterations"] if self.training else o["iterations"]
         T, T_levels = T_init.data, []
         its = torch.zeros(B, dtype=torch.long, device=images.device)
+        basin = self.basin(problems[0], T, st) if o["basin"]["enabled"] and not self.training else None
+        if basin is not None:
+            T = basin.T_best
         for i, prob in enumerate(problems):
             if o["detach_between_levels"]:
                 T = T.detach()
             T, n_it, converged = optimize_level(prob, T, iters, self.log_damping[i].exp(), st)
             its = its + n_it
             T_levels.append(Pose2(wrap_pose(T)))
-        cov_map, cost, num = covariance(problems[-1], T, st)
-        cov_map = cov_map * self.cov_scale
+        cov_lm, cost, num = covariance(problems[-1], T, st)
         pose = T_levels[-1]
+        quality = {"cost": cost, "num_points": num, "iterations": its, "converged": converged}
+        cov_map = self.calibrated(cov_lm, basin, quality)
         return {
             "T_init": T_init, "T_levels": T_levels, "pose": pose,
-            "cov_map": cov_map, "cov_body": cov_map_to_body(cov_map, pose.yaw),
-            "quality": {"cost": cost, "num_points": num, "iterations": its, "converged": converged},
+            "cov_map": cov_map, "cov_body": cov_map_to_body(cov_map, pose.yaw), "basin": basin,
+            "quality": quality,
             "keypoints": kp, "points_body": p3D, "points_valid": valid, "fused": fused, "C": C,
             "ground_levels": grd, "sat_levels": sat, "problems": problems,
         }
+
+    def basin(self, problem: LevelProblem, T: torch.Tensor, st: LMSettings) -> BasinResult:
+        """The coarsest level's dense search around ``T [B, 3]`` (``optimizer.basin``)."""
+        b = self.conf["optimizer"]["basin"]
+        return basin_search(problem, T, st, b["xy_m"], b["xy_step_m"], math.radians(b["yaw_deg"]),
+                            math.radians(b["yaw_step_deg"]), b["sep_m"], math.radians(b["sep_deg"]),
+                            b["temperature"])
+
+    def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor]
+                   ) -> torch.Tensor:
+        """``cov_map [B, 3, 3]`` = cov_scale Sigma_LM (+ basin_weight Sigma_basin); adds the quality
+        features (:data:`INLIER_FEATURES` inputs) and ``inlier_prob`` where the inlier model is fitted."""
+        u = self.conf["uncertainty"]
+        cov = cov_lm * self.cov_scale
+        if basin is not None:
+            quality["basin_margin"] = basin.margin
+            quality["basin_sigma_m"] = basin.cov[:, 0, 0].add(basin.cov[:, 1, 1]).clamp(min=0).sqrt()
+            quality["basin_cov"] = basin.cov.to(cov)  # [B, 3, 3], for the calibration
+            if u["basin_weight"] > 0:
+                cov = torch.where(torch.isfinite(cov), cov + u["basin_weight"] * basin.cov.to(cov), cov)
+        quality["lm_sigma_m"] = cov_lm[:, 0, 0].add(cov_lm[:, 1, 1]).clamp(min=0).sqrt()
+        quality["lm_cov"] = cov  # [B, 3, 3] cov_scale * Sigma_LM
+        if u["inlier_coef"] and basin is not None:
+            x = inlier_features(quality)
+            coef = torch.as_tensor(u["inlier_coef"], dtype=x.dtype, device=x.device)
+            quality["inlier_prob"] = torch.sigmoid(x @ coef + u["inlier_bias"])
+        return cov
 
     # ------------------------------------------------------------------------------------
     def loss(self, pred: Mapping[str, Any], batch: Mapping[str, Any]) -> dict[str, torch.Tensor]:
@@ -263,6 +304,22 @@ def reprojection_error(p3D_body: torch.Tensor, valid: torch.Tensor, T_est: Pose2
     d = (T_est.transform(p) - T_gt.transform(p)).norm(dim=-1)
     m = valid.to(d.dtype)
     return (d * m).sum(-1) / m.sum(-1).clamp(min=1)
+
+
+# per-frame quality features of the inlier model, in this order (see :func:`inlier_features`)
+INLIER_FEATURES = ("log_cost", "log_basin_margin", "log_basin_sigma", "log_lm_sigma", "log_points", "converged")
+
+
+def inlier_features(quality: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """``[B, F]`` features of :data:`INLIER_FEATURES` from a quality dict (basin entries needed)."""
+    def lg(x: torch.Tensor, floor: float) -> torch.Tensor:
+        x = x.to(torch.float64)
+        return torch.where(torch.isfinite(x), x, torch.full_like(x, 1e6)).clamp(min=floor).log()
+
+    q = quality
+    return torch.stack([lg(q["cost"], 1e-6), lg(q["basin_margin"], 1e-3), lg(q["basin_sigma_m"], 1e-3),
+                        lg(q["lm_sigma_m"], 1e-4), lg(q["num_points"].to(torch.float64), 1.0),
+                        q["converged"].to(torch.float64)], -1)
 
 
 def wrong_poses(T_gt: torch.Tensor, K: int, min_m: float, max_m: float, max_yaw: float) -> list[torch.Tensor]:

@@ -96,3 +96,89 @@ def plot_calibration(nees_test: np.ndarray, nees_raw: np.ndarray | None = None, 
     if path is not None:
         fig.savefig(path)
     return fig
+
+
+# ---------------------------------------------------------------------------------------------
+# the uncertainty model: covariance from the LM and the basin landscape, and an inlier probability
+
+BASIN_WEIGHTS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+
+
+def fit_covariance_mix(errors: torch.Tensor, cov_lm: torch.Tensor, cov_basin: torch.Tensor,
+                       target_mean: float = DOF) -> tuple[float, float, dict]:
+    """``Σ = k (Σ_LM + b Σ_basin)``: for each ``b`` of :data:`BASIN_WEIGHTS`, ``k`` puts 95 % of the
+    errors inside the ellipse (:func:`fit_scale`); the ``b`` whose mean NEES (gross failures
+    included, capped at 1000 per frame) is nearest ``target_mean`` wins.
+
+    Returns:
+        ``(k, b, {b: {"k", "mean_nees", "inside_95"}})``.
+    """
+    table = {}
+    for b in BASIN_WEIGHTS:
+        cov = cov_lm.double() + b * cov_basin.double()
+        v = nees(errors, cov)
+        k = fit_scale(v)
+        w = np.minimum(v / k, 1e3)
+        table[b] = {"k": k, "mean_nees": float(w.mean()), "inside_95": float((w <= CHI2_95).mean())}
+    best = min(table, key=lambda b: abs(np.log(table[b]["mean_nees"] / target_mean)))
+    return table[best]["k"], best, table
+
+
+def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int = 50) -> tuple[np.ndarray, float]:
+    """L2-regularised logistic regression by Newton's method on standardised features.
+
+    Args:
+        X: [F, D] features; y: [F] labels in {0, 1}.
+    Returns:
+        ``(coef [D], bias)`` in the original feature units: ``p = sigmoid(X @ coef + bias)``.
+    """
+    X, y = np.asarray(X, np.float64), np.asarray(y, np.float64)
+    mu, sd = X.mean(0), X.std(0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    Z = np.hstack([(X - mu) / sd, np.ones((len(X), 1))])
+    w = np.zeros(Z.shape[1])
+    R = l2 * np.eye(Z.shape[1])
+    R[-1, -1] = 0.0
+    for _ in range(iterations):
+        p = 1 / (1 + np.exp(-np.clip(Z @ w, -30, 30)))
+        g = Z.T @ (p - y) + R @ w
+        H = (Z * (p * (1 - p))[:, None]).T @ Z + R + 1e-9 * np.eye(len(w))
+        step = np.linalg.solve(H, g)
+        w -= step
+        if np.abs(step).max() < 1e-8:
+            break
+    coef = w[:-1] / sd
+    return coef, float(w[-1] - (mu * coef).sum())
+
+
+def auroc(score: np.ndarray, positive: np.ndarray) -> float:
+    """Area under the ROC curve of ``score`` for the ``positive`` class (ties count one half)."""
+    s, pos = np.asarray(score, np.float64), np.asarray(positive, bool)
+    n_pos, n_neg = int(pos.sum()), int((~pos).sum())
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(s, kind="mergesort")
+    ranks = np.empty(len(s))
+    sorted_s = s[order]
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and sorted_s[j + 1] == sorted_s[i]:
+            j += 1
+        ranks[order[i:j + 1]] = (i + j) / 2 + 1
+        i = j + 1
+    return float((ranks[pos].sum() - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def reliability(sigma_m: np.ndarray, error_m: np.ndarray, bins: int = 10) -> list[dict]:
+    """Per decile of the predicted position sigma: its median and the actual RMS and median errors."""
+    sigma_m, error_m = np.asarray(sigma_m, np.float64), np.asarray(error_m, np.float64)
+    edges = np.quantile(sigma_m, np.linspace(0, 1, bins + 1))
+    idx = np.clip(np.searchsorted(edges, sigma_m, side="right") - 1, 0, bins - 1)
+    out = []
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            out.append({"sigma_median_m": float(np.median(sigma_m[m])), "error_rms_m": float(np.sqrt(np.mean(
+                error_m[m] ** 2))), "error_median_m": float(np.median(error_m[m])), "frames": int(m.sum())})
+    return out

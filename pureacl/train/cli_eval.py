@@ -56,7 +56,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def _table(args, conf, path: Path) -> dict:
-    model, extra = load_for_eval(path)
+    model, extra = load_for_eval(path, conf["model"])
     ds = eval_dataset(args.dataset, args.layout, args.split, extra, conf, max_frames=args.max_frames)
     res, table = evaluate_methods(model, ds, conf)
     print(format_table({k: v.table() for k, v in res.items()}, title=f"{args.split} ({table['frames']} frames)"))
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.study == "table":
         out = _table(args, conf, path)
     else:
-        model, extra = load_for_eval(path)
+        model, extra = load_for_eval(path, conf["model"])
         ds = eval_dataset(args.dataset, args.layout, args.split, extra, conf, max_frames=args.max_frames)
         if args.study == "convergence":
             out = convergence_study(model, extra, args.dataset, args.layout, args.split, conf, args.plot)

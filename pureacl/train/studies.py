@@ -21,11 +21,24 @@ from ..config import merge_strict
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
 from ..model.api import RIGS, model_from_checkpoint, training_data
+from ..model.pureacl import INLIER_FEATURES, inlier_features
 from ..paths import weights_dir
 from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
-from .calibration import calibration_report, fit_scale, map_errors, nees, plot_calibration
+from .calibration import (
+    auroc,
+    calibration_report,
+    fit_covariance_mix,
+    fit_logistic,
+    fit_scale,
+    map_errors,
+    nees,
+    plot_calibration,
+    reliability,
+)
 from .components import build_dataset
 from .evaluate import FrameResults, frame_subset, initial_results, run_baseline, run_model, seed_everything
+
+INLIER_RADIUS_M = 1.0  # a PureACL fix is an inlier within this position error
 
 DEFAULT_EVAL_CONF: dict[str, Any] = {
     "batch_size": 4,
@@ -35,6 +48,7 @@ DEFAULT_EVAL_CONF: dict[str, Any] = {
     "baselines": True,
     "baseline": copy.deepcopy(DEFAULT_BASELINE_CONF),
     "data": {},                      # dataset-conf overrides over the checkpoint's training data conf
+    "model": {},                     # model-conf overrides at load time (e.g. optimizer.basin.enabled=true)
     "convergence": {"translation_m": [5.0, 10.0, 15.0], "yaw_deg": [5.0, 15.0, 30.0, 45.0, 60.0],
                     "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
     "figure": {"frames": [0, 1]},
@@ -225,24 +239,73 @@ def plot_convergence(study: Mapping[str, Any], path: str | Path) -> Figure:
 
 def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: str | Path | None = None
               ) -> dict[str, Any]:
-    """Fit the covariance scale on ``val_ds``, report NEES and 95 % coverage on ``test_ds``.
+    """Fit the uncertainty on ``val_ds``, report it on ``test_ds`` (the one calibration step).
 
-    Sets ``model.cov_scale`` to the fitted value (the caller decides whether to save it).
+    Without the basin search: the covariance scale only (:func:`fit_scale`). With it
+    (``optimizer.basin.enabled``): the scale and the weight of the basin's spread
+    (:func:`fit_covariance_mix`) and the inlier model (:func:`fit_logistic`, "position error
+    <= 1 m" over :data:`INLIER_FEATURES`). The model is updated in place (``cov_scale`` and
+    ``conf.uncertainty``); the caller decides whether to save it.
     """
     current = float(model.cov_scale)
     seed_everything(int(conf["seed"]))
     val = run_model(model, val_ds, int(conf["batch_size"]), conf["progress"], "calibration (val)")
-    nees_val = nees(map_errors(val.T_est, val.T_gt), val.cov_map)
-    k = fit_scale(nees_val)
+    e_val = map_errors(val.T_est, val.T_gt)
+    out: dict[str, Any] = {"cov_scale_before": current}
+    if "basin_cov" not in val.quality:
+        nees_val = nees(e_val, val.cov_map)
+        k = fit_scale(nees_val)
+        model.cov_scale.fill_(current * k)
+        out.update({"fitted_factor": k, "cov_scale": current * k, "val": calibration_report(nees_val / k)})
+    else:
+        k, b, table = fit_covariance_mix(e_val, torch.as_tensor(val.quality["lm_cov"]),
+                                         torch.as_tensor(val.quality["basin_cov"]))
+        X = inlier_features({n: torch.as_tensor(v) for n, v in val.quality.items()}).numpy()
+        inlier = e_val[:, :2].norm(dim=-1).numpy() <= INLIER_RADIUS_M
+        coef, bias = fit_logistic(X, inlier)
+        model.cov_scale.fill_(current * k)
+        model.conf["uncertainty"] = {"basin_weight": float(k * b), "inlier_coef": [float(c) for c in coef],
+                                     "inlier_bias": float(bias)}
+        out.update({"fitted_factor": k, "cov_scale": current * k, "basin_weight": float(k * b),
+                    "basin_weight_table": {str(w): r for w, r in table.items()},
+                    "inlier_model": {"features": list(INLIER_FEATURES), "coef": [float(c) for c in coef],
+                                     "bias": float(bias), "val_inliers": float(inlier.mean())}})
     test = run_model(model, test_ds, int(conf["batch_size"]), conf["progress"], "calibration (test)")
-    nees_test_raw = nees(map_errors(test.T_est, test.T_gt), test.cov_map)
-    nees_test = nees_test_raw / k
-    model.cov_scale.fill_(current * k)
+    e_test = map_errors(test.T_est, test.T_gt)
+    nees_test = nees(e_test, test.cov_map)
+    err_m = e_test[:, :2].norm(dim=-1).numpy()
+    sigma_m = test.cov_map[:, 0, 0].add(test.cov_map[:, 1, 1]).clamp(min=0).sqrt().numpy()
+    out["test"] = calibration_report(nees_test)
+    if "basin_weight" not in out:  # one scale: the test split before it is the same NEES times k
+        out["test_uncalibrated"] = calibration_report(nees_test * out["fitted_factor"])
+    out["test"]["mean_nees_capped"] = float(np.minimum(nees_test, 1e3).mean())
+    out["reliability"] = reliability(sigma_m, err_m)
+    if "inlier_prob" in test.quality:
+        p = np.asarray(test.quality["inlier_prob"], np.float64)
+        out["test"]["auroc_error_gt_1m"] = auroc(1 - p, err_m > INLIER_RADIUS_M)
+        out["test"]["frames_error_gt_1m"] = int((err_m > INLIER_RADIUS_M).sum())
     if path is not None:
-        plot_calibration(nees_test, nees_test_raw, path)
-    return {"cov_scale_before": current, "fitted_factor": k, "cov_scale": current * k,
-            "val": calibration_report(nees_val / k), "test_uncalibrated": calibration_report(nees_test_raw),
-            "test": calibration_report(nees_test)}
+        plot_calibration(nees_test, None, path)
+        plot_reliability(out["reliability"], Path(path).with_name(Path(path).stem + "_reliability.png"))
+    return out
+
+
+def plot_reliability(rows: list[dict], path: str | Path) -> Path:
+    """Actual position error per decile of the predicted sigma (should follow the diagonal)."""
+    fig = Figure(figsize=(4.6, 3.6), dpi=90)
+    ax = fig.subplots()
+    s = [r["sigma_median_m"] for r in rows]
+    ax.loglog(s, [r["error_rms_m"] for r in rows], "o-", label="RMS error")
+    ax.loglog(s, [r["error_median_m"] for r in rows], "s--", label="median error")
+    lo, hi = min(s) * 0.7, max(max(s), max(r["error_rms_m"] for r in rows)) * 1.4
+    ax.plot([lo, hi], [lo, hi], "k:", lw=1, label="error = sigma")
+    ax.set_xlabel("predicted position sigma (m), decile median")
+    ax.set_ylabel("actual position error (m)")
+    ax.legend(fontsize=8)
+    ax.set_title("reliability of the covariance (test)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    return Path(path)
 
 
 # ---------------------------------------------------------------------------------------------

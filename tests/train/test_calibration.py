@@ -36,3 +36,49 @@ def test_fit_scale_recovers_known_inflation():
     assert rep["inside_95"] == pytest.approx(0.95, abs=0.01)
     assert rep["mean_nees"] == pytest.approx(3.0, rel=0.05)
     assert rep["inside_68"] == pytest.approx(0.68, abs=0.02)
+
+
+def test_fit_covariance_mix_picks_the_basin_weight_that_covers_failures():
+    from pureacl.train.calibration import CHI2_95, fit_covariance_mix
+
+    rng = np.random.default_rng(0)
+    F = 4000
+    cov_lm = torch.diag_embed(torch.full((F, 3), 0.04, dtype=torch.float64))   # 0.2 m, "0.2 rad"
+    fail = rng.random(F) < 0.15
+    # failures sit in a wrong basin: the basin spread is large there (and says so), tiny elsewhere
+    basin_sd = np.where(fail, 3.0, 0.05)
+    cov_basin = torch.diag_embed(torch.tensor(np.stack([basin_sd**2] * 3, 1)))
+    e = rng.normal(0, 0.2, (F, 3)) + np.where(fail[:, None], rng.normal(0, 3.0, (F, 3)), 0.0)
+    k, b, table = fit_covariance_mix(torch.tensor(e), cov_lm, cov_basin)
+    # the LM alone can only cover the failures by inflating every fix ~100-fold (and then the good
+    # ones are far too wide: mean NEES ~1); the basin's spread covers them where they happen
+    assert b >= 0.5 and table[0.0]["k"] > 20 * k and table[0.0]["mean_nees"] < 1.5
+    v = nees(torch.tensor(e), k * (cov_lm + b * cov_basin))
+    assert 0.93 <= (v <= CHI2_95).mean() <= 0.97 and 2.0 <= v.mean() <= 4.5
+
+
+def test_fit_logistic_and_auroc():
+    from pureacl.train.calibration import auroc, fit_logistic
+
+    rng = np.random.default_rng(1)
+    X = rng.normal(0, 1, (3000, 2)) * [2.0, 1.0] + [5.0, -1.0]
+    logit = 1.5 * (X[:, 0] - 5.0) - 0.5 * (X[:, 1] + 1.0)
+    y = rng.random(3000) < 1 / (1 + np.exp(-logit))
+    coef, bias = fit_logistic(X, y, l2=0.0)
+    np.testing.assert_allclose(coef, [1.5, -0.5], atol=0.2)
+    assert bias == pytest.approx(-1.5 * 5.0 - 0.5, abs=1.0)
+    assert auroc(np.array([0.1, 0.4, 0.35, 0.8]), np.array([False, False, True, True])) == pytest.approx(0.75)
+    assert auroc(np.ones(4), np.array([True, False, True, False])) == pytest.approx(0.5)  # ties
+    assert np.isnan(auroc(np.ones(3), np.zeros(3, bool)))
+
+
+def test_reliability_deciles_rise_with_sigma():
+    from pureacl.train.calibration import reliability
+
+    rng = np.random.default_rng(2)
+    sigma = np.exp(rng.uniform(-3, 1, 5000))
+    err = np.abs(rng.normal(0, 1, 5000)) * sigma
+    rows = reliability(sigma, err)
+    assert len(rows) == 10 and sum(r["frames"] for r in rows) == 5000
+    rms = [r["error_rms_m"] for r in rows]
+    assert all(a < b for a, b in zip(rms, rms[1:]))

@@ -83,3 +83,19 @@ def test_convergence_study_and_figure(tiny, tmp_path):
     fig = _eval(root, ckpt, tmp_path / "fig.json", "--study", "figure", "--plot", str(tmp_path / "conf.png"))
     assert [Path(p).name for p in fig["figures"]] == ["conf_0.png", "conf_1.png"]
     assert all(Path(p).stat().st_size > 1000 for p in fig["figures"])
+
+
+def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_path):
+    root, ckpt = tiny
+    out = tmp_path / "cal_basin.pt"
+    res = _eval(root, ckpt, tmp_path / "cal_b.json", "--study", "calibrate", "--val-split", "val",
+                "--save-calibrated", str(out), "--plot", str(tmp_path / "cal_b.png"),
+                "model.optimizer.basin.enabled=true", "model.optimizer.basin.xy_step_m=2.0",
+                "model.optimizer.basin.yaw_step_deg=7.5")
+    model = load_model(out)
+    u = model.conf["uncertainty"]
+    assert model.conf["optimizer"]["basin"]["enabled"] is True  # saved with the search it was fitted with
+    assert u["basin_weight"] == pytest.approx(res["basin_weight"]) and len(u["inlier_coef"]) == 6
+    assert set(res["inlier_model"]["features"]) >= {"log_cost", "log_basin_margin"}
+    assert len(res["reliability"]) >= 1 and "mean_nees_capped" in res["test"]
+    assert (tmp_path / "cal_b_reliability.png").stat().st_size > 1000
