@@ -28,3 +28,9 @@ def weights_dir() -> Path:
 def runs_dir() -> Path:
     """Training runs and results: ``$PUREACL_RUNS`` or ``./runs``."""
     return Path(os.environ.get("PUREACL_RUNS", "runs")).resolve()
+
+
+def orthophoto_dir() -> Path:
+    """Real aerial orthophotos (never copied into the repository): ``$PUREACL_ORTHOPHOTOS`` or
+    ``../shared/data/orthophotos``."""
+    return Path(os.environ.get("PUREACL_ORTHOPHOTOS", "../shared/data/orthophotos")).resolve()

@@ -11,6 +11,7 @@ DEFAULT_CONF: dict = {
         "train_towns": 8,
         "test_towns": 2,  # cross-area: never used in training
         "drives_per_town": 2,
+        "test_drives_per_town": None,  # drives per cross-area town; None = drives_per_town
         "frames_per_drive": 150,
         "val_frames": 40,  # one validation drive per train town (covariance calibration)
         "same_area_frames": 50,  # one other-time drive per train town (same-area test)
@@ -65,5 +66,18 @@ DEFAULT_CONF: dict = {
         "yaw_rate_bias_sigma": 0.002,  # rad/s per-drive constant bias
     },
     "render": {"max_range_m": 150.0, "chunk_rays": 65536},
-    "write": {"kitti": True, "logs": True, "xyz_tiles": True},
+    "write": {"kitti": True, "logs": True, "xyz_tiles": True,
+              "masks": False},  # per-frame occluder masks (masks/...png: 0 ground, 1 sky, 2 static, 3 moving)
+    # real-photo worlds (pureacl.sim.photo_world): empty places = procedural towns
+    "photo": {
+        "places": [],  # orthophoto folders, one town each, in town order: train places, then test places
+        "test_places": [],  # the cross-area places (test2 only); must be the last splits.test_towns places
+        "root": None,  # orthophoto folder; None = $PUREACL_ORTHOPHOTOS or ../shared/data/orthophotos
+        "mpp": 0.125,  # ground raster resolution (m/px)
+        "margin_m": 10.0,  # world beyond the image footprint (smoothly filled)
+        "patch_half_m": 48.2,  # 256 px x 0.32 m / 2 + the largest initial offset (5 m, 5 m): 40.96 + 7.07
+        "objects": {"parking_prob": 0.5, "tree_row_prob": 0.5, "wall_prob": 0.35, "facade_prob": 0.5},
+        "appearance": {"sat_gain": 0.08, "sat_gamma": 0.12, "drive_gain": 0.08, "drive_gamma": 0.15},
+        "camera": {"ev": 0.5, "wb": 0.08, "blur_px": [0.0, 0.9], "noise": [0.005, 0.03], "jpeg": [70, 95]},
+    },
 }

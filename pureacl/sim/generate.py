@@ -82,7 +82,9 @@ def plan_drives(conf: dict) -> list[DriveSpec]:
         order = [others[i] for i in rng.permutation(len(others))]
         test_town = town >= sp["train_towns"]
         k = 0
-        for d in range(sp["drives_per_town"]):
+        n_drives = sp["drives_per_town"] if not test_town or sp.get("test_drives_per_town") is None \
+            else sp["test_drives_per_town"]
+        for d in range(n_drives):
             specs.append(DriveSpec(town, k, "test2" if test_town else "train", sp["frames_per_drive"],
                                    order[d % len(order)], 100 + k))
             k += 1
@@ -155,6 +157,10 @@ class TownAssets:
                                             half - mpp / 2 + shift[1]], dtype=torch.float64))
             self._sat = (img, cam)
         return self._sat
+
+    def motion(self, spec: DriveSpec) -> Trajectory:
+        """50-Hz ground-truth trajectory of a drive in this town (:func:`drive_motion`)."""
+        return drive_motion(self.conf, self, spec)
 
     def tile(self, e: float, n: float, size: int, mpp: float) -> np.ndarray:
         """[S, S, 3] north-up tile centred on town ENU (e, n) at ``mpp``."""
@@ -255,7 +261,7 @@ def _write_measurements(path: Path, origin: GeoOrigin, ep: float, frame_t, odo: 
 def render_drive(root: Path, conf: dict, assets: TownAssets, spec: DriveSpec, rig: Rig,
                  renderer: GroundRenderer, bar: tqdm | None = None) -> None:
     """Render and write one drive, then its logs and its completion marker."""
-    traj = drive_motion(conf, assets, spec)
+    traj = assets.motion(spec)
     frame_t = np.arange(spec.frames) / conf["drive"]["rate_hz"]
     states = traj.at(frame_t)
     scene = assets.scene(spec.season, spec.time_seed, conf["drive"]["parking_occupancy"])
@@ -281,17 +287,52 @@ def render_drive(root: Path, conf: dict, assets: TownAssets, spec: DriveSpec, ri
                 oxts = oxts_record(assets.origin, x, y, yaw, float(states["v"][i]), float(states["yaw_rate"][i]),
                                    float(states["a"][i]))
                 writer.add_frame(i, out.images[0], oxts, stamp, assets.tile(x, y, size, mpp))
+                if conf["write"]["masks"]:
+                    write_mask(root / "masks" / spec.date / spec.name / f"{i:010d}.png", out, 0)
         else:
             out = renderer.render(scene, traffic.at(float(t)), (x, y, yaw))
             name = f"{int(round(stamp * 1e6))}.png"
             paths.append([f"{spec.name}/{spec.name}-{n}/{name}" for n in rig.names])
             writer.add_frame(i, stamp, dict(zip(rig.names, out.images)), lat, lon, alt, yaw,
                              sat_tile=assets.tile(x, y, size, mpp), sat_lat=lat, sat_lon=lon)
+            if conf["write"]["masks"]:
+                for k, n in enumerate(rig.names):
+                    write_mask(root / "masks" / spec.name / n / name, out, k)
         if bar is not None:
             bar.update(1)
     writer.close()
     write_logs(root, conf, assets, spec, rig, traj, frame_t, paths)
     (root / "logs" / spec.name / "DONE").write_text("ok\n")
+
+
+def write_mask(path: Path, out, cam: int) -> None:
+    """Occluder mask of camera ``cam`` as a PNG: 0 ground plane, 1 sky, 2 static object, 3 moving object."""
+    m = np.ones(out.ground[cam].shape, np.uint8)
+    m[out.ground[cam]] = 0
+    m[out.offground[cam]] = 2
+    m[out.moving[cam]] = 3
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), m)
+
+
+def make_assets(conf: dict, town: int) -> TownAssets:
+    """Town ``town`` of the config: a procedural town, or a real-photo place when ``photo.places`` is set."""
+    if conf.get("photo", {}).get("places"):
+        from .photo_world import PhotoAssets
+
+        return PhotoAssets(conf, town)
+    return TownAssets(conf, town)
+
+
+def make_renderer(conf: dict, rig: Rig) -> GroundRenderer:
+    """The ground renderer of the config (real-photo worlds add their camera look)."""
+    args = (rig.cameras, rig.T_cam2body, conf["render"]["max_range_m"], conf["render"]["chunk_rays"])
+    if conf.get("photo", {}).get("places"):
+        from .photo_world import PhotoRenderer, check_photo_conf
+
+        check_photo_conf(conf)
+        return PhotoRenderer(*args, look=conf["photo"]["camera"])
+    return GroundRenderer(*args)
 
 
 def _open_writer(root: Path, assets: TownAssets, spec: DriveSpec, rig: Rig):
@@ -348,12 +389,11 @@ def generate(conf: dict, out: str | Path, progress: bool = True) -> Path:
     dump_config(conf, root / "sim_config.yaml")
     rig = resolve_rig(conf)
     specs = selected_drives(conf)
-    renderer = GroundRenderer(rig.cameras, rig.T_cam2body, conf["render"]["max_range_m"],
-                              conf["render"]["chunk_rays"])
+    renderer = make_renderer(conf, rig)
     todo = [s for s in specs if not (root / "logs" / s.name / "DONE").exists()]
     bar = tqdm(total=sum(s.frames for s in todo), desc=f"sim {rig.name}", unit="frame", disable=not progress)
     for town in sorted({s.town for s in todo}):
-        assets = TownAssets(conf, town)
+        assets = make_assets(conf, town)
         if conf["write"]["xyz_tiles"]:
             img, cam = assets.satellite()
             write_xyz_tiles(img, cam, assets.origin, int(conf["satellite"]["zoom"]), root / "tiles")

@@ -18,7 +18,7 @@ import yaml  # noqa: E402
 from ..data.sample import read_rgb_uint8  # noqa: E402
 from ..data.tiles import TileSource  # noqa: E402
 from ..geometry import GeoOrigin  # noqa: E402
-from .generate import TownAssets, drive_motion, plan_drives, resolve_rig  # noqa: E402
+from .generate import make_assets, plan_drives, resolve_rig  # noqa: E402
 from .raycast import GroundRenderer  # noqa: E402
 from .traffic import make_traffic  # noqa: E402
 
@@ -107,8 +107,8 @@ def _masks(root: Path, meta: dict, drive: str, frame: int, state) -> np.ndarray:
     conf = yaml.safe_load((root / "sim_config.yaml").read_text())
     spec = next(s for s in plan_drives(conf) if s.name == drive)
     rig = resolve_rig(conf)
-    assets = TownAssets(conf, spec.town)
-    traj = drive_motion(conf, assets, spec)
+    assets = make_assets(conf, spec.town)
+    traj = assets.motion(spec)
     scene = assets.scene(spec.season, spec.time_seed, conf["drive"]["parking_occupancy"])
     traffic = make_traffic(assets.town, traj, spec.time_seed, conf["drive"]["moving_cars"],
                            conf["drive"]["pedestrians"], conf["drive"])
