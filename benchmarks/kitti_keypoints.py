@@ -1,6 +1,6 @@
 """Where do PureACL's keypoints land on real KITTI photos? Judged with hand-drawn road masks.
 
-``.venv/bin/python -m benchmarks.kitti_keypoints [CHECKPOINT] [--json OUT] [--plot PNG] [model.key=value ...]``
+``.venv/bin/python -m benchmarks.kitti_keypoints [--checkpoint CKPT] [--json OUT] [--plot PNG] [model.key=value ...]``
 
 Six frames of the real KITTI raw sample (``$PUREACL_KITTI_SAMPLE``) have road polygons drawn by
 hand (``benchmarks/data/kitti_road_masks.json``). The keypoints do not depend on the satellite
@@ -73,7 +73,7 @@ def run_frame(model, calib, rgb: np.ndarray, road: np.ndarray) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("checkpoint", nargs="?", default=None, help="default: the shipped front weights")
+    ap.add_argument("--checkpoint", default=None, help="default: the shipped front weights")
     ap.add_argument("--json", default=None)
     ap.add_argument("--plot", default=None, help="PNG of the keypoints over the road masks")
     ap.add_argument("overrides", nargs="*", help="model.key=value overrides")

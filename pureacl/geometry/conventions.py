@@ -39,6 +39,17 @@ Satellite image (``sat``), north-up orthographic
     ``u = cu + (E - e0) / mpp`` and ``v = cv - (N - n0) / mpp``. Web-Mercator resolution is
     ``156543.03392 * cos(lat) / 2**zoom / scale`` m/px.
 
+Satellite tile centre
+    A tile "centred on" a position (a KITTI ``satmap`` centred on the frame's OXTS lat/lon, a
+    tile cut for the service, a patch around the prior) images that position at the
+    geometric centre of its pixel grid, ``((W - 1) / 2, (H - 1) / 2)`` in the pixel-centre
+    convention above: 255.5 for a 512-px KITTI satmap, which is 256 in pixel-*edge*
+    coordinates (the boundary between pixels 255 and 256, where a Web-Mercator static-map
+    request centred on that point puts it). Reading it as pixel 256 would shift every
+    satellite patch by half a pixel, ~0.1 m at 0.2 m/px. :meth:`OrthoCamera.centred` is the
+    one place this is written; ``tests/data/test_satmap_centre.py`` checks the writer and
+    the reader against it.
+
 Errors (as the papers report them)
     Given an estimate and the ground truth ``T_gt`` (both ``T_body2map``), the position error
     ``t_est - t_gt`` is expressed in the **ground-truth** body frame: its forward component
