@@ -73,6 +73,7 @@ DEFAULT_CONF: dict = {
         "places": [],  # orthophoto folders, one town each, in town order: train places, then test places
         "test_places": [],  # the cross-area places (test2 only); must be the last splits.test_towns places
         "root": None,  # orthophoto folder; None = $PUREACL_ORTHOPHOTOS or ../shared/data/orthophotos
+        "roads_dir": None,  # folder of <place>.geojson centre lines; None = the shipped pureacl/sim/roads_geojson
         "mpp": 0.125,  # ground raster resolution (m/px)
         "margin_m": 10.0,  # world beyond the image footprint (smoothly filled)
         "patch_half_m": 48.2,  # 256 px x 0.32 m / 2 + the largest initial offset (5 m, 5 m): 40.96 + 7.07

@@ -186,8 +186,8 @@ def local_crs(origin: GeoOrigin) -> CRS:
 def photo_origin(src: SourcePhoto) -> GeoOrigin:
     """The WGS 84 centre of the image's footprint (rounded to 1e-7 degrees), at altitude 0."""
     h, w = src.valid.shape
-    x0, y0 = src.transform * (0, 0)
-    x1, y1 = src.transform * (w, h)
+    x0, y0 = src.transform @ (0, 0)
+    x1, y1 = src.transform @ (w, h)
     west, south, east, north = transform_bounds(src.crs, "EPSG:4326", min(x0, x1), min(y0, y1), max(x0, x1),
                                                 max(y0, y1))
     return GeoOrigin(round((south + north) / 2, 7), round((west + east) / 2, 7), 0.0)
@@ -198,7 +198,7 @@ def _footprint_half(src: SourcePhoto, crs: CRS) -> float:
     t = np.linspace(0, 1, 9)
     cols = np.concatenate([t * w, np.full(9, w), t[::-1] * w, np.zeros(9)])
     rows = np.concatenate([np.zeros(9), t * h, np.full(9, h), t[::-1] * h])
-    xs, ys = src.transform * (cols, rows)
+    xs, ys = src.transform @ (cols, rows)
     ex, ny = transform(src.crs, crs, list(xs), list(ys))
     return float(max(np.abs(ex).max(), np.abs(ny).max()))
 

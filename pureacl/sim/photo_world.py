@@ -39,8 +39,9 @@ VEG_DESAT = {"summer": 0.0, "spring": 0.0, "autumn": 0.15, "winter": 0.55}
 
 
 # ---------------------------------------------------------------------------------------------- roads
-def roads_path(place: str) -> Path:
-    return ROADS_DIR / f"{place}.geojson"
+def roads_path(place: str, roads_dir: str | Path | None = None) -> Path:
+    """The centre-line GeoJSON of ``place`` (in ``roads_dir``, default the shipped folder)."""
+    return Path(roads_dir if roads_dir is not None else ROADS_DIR) / f"{place}.geojson"
 
 
 def load_centre_lines(path: str | Path, origin) -> list[dict]:
@@ -63,8 +64,34 @@ def load_centre_lines(path: str | Path, origin) -> list[dict]:
     return out
 
 
+def split_at_junctions(lines: list[dict], snap_m: float = 2.0) -> list[dict]:
+    """Split every line where another line ends on its interior (a T-junction), within ``snap_m``."""
+    out = [dict(ln) for ln in lines]
+    changed = True
+    while changed:
+        changed = False
+        ends = [p for ln in out for p in (ln["pts"][0], ln["pts"][-1])]
+        for k, ln in enumerate(out):
+            pts = ln["pts"]
+            s = arclength(pts)
+            for e in ends:
+                d = np.linalg.norm(pts - e, axis=1)
+                i = int(np.argmin(d))
+                if d[i] < snap_m and snap_m < s[i] < s[-1] - snap_m:
+                    a, b = dict(ln), dict(ln)
+                    a["pts"], b["pts"] = np.concatenate([pts[:i], e[None]]), np.concatenate([e[None], pts[i + 1:]])
+                    out[k:k + 1] = [a, b]
+                    changed = True
+                    break
+            if changed:
+                break
+    return out
+
+
 def build_network(lines: list[dict], snap_m: float = 2.0) -> RoadNetwork:
-    """A road network whose nodes are the lines' end points (merged within ``snap_m``)."""
+    """A road network whose nodes are the lines' end points (merged within ``snap_m``); a line end on
+    another line's interior splits that line there."""
+    lines = split_at_junctions(lines, snap_m)
     nodes: list[np.ndarray] = []
 
     def node_of(p: np.ndarray) -> int:
@@ -300,7 +327,7 @@ class PhotoAssets(TownAssets):
         self.raster: PhotoRaster = to_town_grid(src, float(pc["mpp"]), float(pc["margin_m"]), multiple=4)
         self.origin = self.raster.origin
         rng = np.random.default_rng([self.seed, 7919])
-        net = build_network(load_centre_lines(roads_path(self.place), self.origin))
+        net = build_network(load_centre_lines(roads_path(self.place, pc["roads_dir"]), self.origin))
         static, slots, paths = furnish(rng, net, self.raster.size_m, pc["objects"])
         n = self.raster.valid.shape[0]
         self.town = Town(self.seed, self.raster.size_m, self.raster.mpp, np.zeros((n, n), np.uint8), {}, net,
@@ -312,7 +339,6 @@ class PhotoAssets(TownAssets):
             raise ValueError(f"photo place {self.place}: no road stretch where the satellite patch fits the "
                              "valid imagery; trace more roads or choose another place")
         self.veg = vegetation_weight(self.raster.rgb)
-        self.look_rng_seed = [self.seed, 83]
         self.scenes: dict = {}
         self._sat = None
 
