@@ -26,13 +26,24 @@ default_conf: dict[str, Any] = {
     "instance": "svc-0",
     "shard": ["*"],  # vehicle key chunks this instance subscribes to (zenoh key expressions)
     "vehicle_defaults": {
-        "calibration": None,  # path to a drive's meta.json (cameras, origin) or None
+        # a camera calibration file: YAML {cameras: {name: {K, width, height, T_cam2body}}, origin: {lat, lon, alt}}
+        # (origin optional), or a `pureacl sim` drive's meta.json (cameras, origin, tiles)
+        "calibration": None,
         "cameras": None,  # {name: {K: 3x3, width, height, T_cam2body: 4x4}} overrides/extends the calibration
-        "origin": None,  # {lat, lon, alt} of the local ENU map frame; None: from the calibration file
-        "tiles": None,  # satellite tile folder; None: the calibration file's, else tiles.folder
+        "origin": None,  # {lat, lon, alt} of the local ENU map frame; None: the calibration's, else the map's centre
+        # this vehicle's map: a source (path or URL) or {source, zoom}; None: top-level tiles, else the drive's
+        "tiles": None,
     },
     "vehicles": {},  # name -> vehicle_defaults overrides
-    "tiles": {"folder": None, "zoom": None},
+    "tiles": {
+        # XYZ folder, .mbtiles, GeoTIFF/COG (any CRS) or http(s) URL template ({z}/{x}/{y}; {-y} for TMS rows)
+        "source": None,
+        "folder": None,  # older name of source
+        "zoom": None,  # tile zoom (XYZ, MBTiles, URL); None: the highest level of a folder or MBTiles file
+        "cache_dir": None,  # URL sources: disk cache (None: $XDG_CACHE_HOME/pureacl/tiles/<hash>)
+        "cache_max_mb": 512,  # URL sources: bound of the disk cache
+        "timeout_s": 10.0,  # URL sources: per tile request
+    },
     "localizer": {
         "kind": "model",  # model (PureACL) | oracle (drive ground truth + noise: plumbing tests and benchmarks only)
         "checkpoint": None, "device": "cpu", "threads": None,
@@ -56,12 +67,17 @@ default_conf: dict[str, Any] = {
 
 
 def load_service_config(path: str | Path | None = None, overrides: Sequence[str] = (),
-                        update: Mapping[str, Any] | None = None) -> dict:
-    """Defaults <- YAML file <- ``update`` dict <- ``key=value`` overrides (all strict)."""
+                        update: Mapping[str, Any] | None = None,
+                        vehicles: Mapping[str, Any] | None = None) -> dict:
+    """Defaults <- YAML file <- ``update`` dict <- ``key=value`` overrides (all strict).
+
+    ``vehicles`` (name -> section) replaces the file's vehicles (``pureacl serve --map --calibration``)."""
     conf = copy.deepcopy(default_conf)
     if path is not None:
         with open(path) as f:
             conf = merge_strict(conf, yaml.safe_load(f) or {})
+    if vehicles is not None:
+        conf["vehicles"] = copy.deepcopy(dict(vehicles))
     if update:
         conf = merge_strict(conf, update)
     conf = merge_strict(conf, parse_overrides(overrides))

@@ -25,18 +25,20 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
 import zenoh
 
 from pureacl.geometry import GeoOrigin
+from pureacl.model import FrameLocalizer, rig_for
 
 from . import protocol as P
 from . import ros2
 from .buffers import CameraSetAssembler, Frame, Ring
 from .core import Output, VehicleProcessor
 from .journal import Journal
-from .localizer import Localizer, Rig, build_model_localizer
+from .localizer import Localizer, ModelLocalizer, Rig, patch_geometry
 from .synthetic import OracleLocalizer
-from .vehicles import VehicleSetup, load_vehicle_setup
+from .vehicles import VehicleSetup, load_vehicle_setup, open_vehicle_map
 from .zconf import make_zenoh_config
 
 log = logging.getLogger(__name__)
@@ -56,7 +58,19 @@ def default_localizer_factory(name: str, setup: VehicleSetup, conf: dict) -> Loc
         if setup.drive_dir is None:
             raise ValueError("localizer.kind oracle needs the vehicle's calibration to be a drive meta.json")
         return OracleLocalizer(setup.drive_dir, **conf["localizer"]["oracle"])
-    return build_model_localizer(setup, conf)
+    return build_map_localizer(setup, conf)
+
+
+def build_map_localizer(setup: VehicleSetup, conf: dict) -> ModelLocalizer:
+    """PureACL (``localizer.checkpoint`` or the shipped weights for the rig) on patches of the vehicle's map
+    source, whatever it is (XYZ folder, MBTiles, GeoTIFF, URL template: :func:`pureacl.data.maps.open_map`)."""
+    lc = conf["localizer"]
+    if lc["threads"]:
+        torch.set_num_threads(int(lc["threads"]))
+    source = open_vehicle_map(setup, conf)
+    size, mpp = patch_geometry(lc, rig_for(len(setup.rig.names)))
+    return ModelLocalizer(FrameLocalizer.from_checkpoint(lc["checkpoint"], setup.rig, source, setup.origin, size,
+                                                         mpp, lc["device"]))
 
 
 def build_processor(name: str, setup: VehicleSetup, conf: dict, journal: Journal,
