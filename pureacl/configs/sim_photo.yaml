@@ -15,6 +15,7 @@ splits:
   same_area_frames: 40
 satellite:
   misregistration_m: 0.5
+  tile_size: 640          # 512 px at mercator_mpp(lat, 18, 2) is only 94.5 m at Gorinchem's 51.8 deg N (< 96.1 m)
 drive:
   speed_min: 3.0
   speed_max: 9.0

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..geometry import mercator_mpp
 from . import primitives as P
 from . import seasons as S
 from .drive import Trajectory, route_polyline, speed_profile
@@ -326,6 +327,7 @@ class PhotoAssets(TownAssets):
         src = read_photo(spec, pc["root"])
         self.raster: PhotoRaster = to_town_grid(src, float(pc["mpp"]), float(pc["margin_m"]), multiple=4)
         self.origin = self.raster.origin
+        check_tile_covers_patch(conf, self.origin.lat, self.place)
         rng = np.random.default_rng([self.seed, 7919])
         net = build_network(load_centre_lines(roads_path(self.place, pc["roads_dir"]), self.origin))
         static, slots, paths = furnish(rng, net, self.raster.size_m, pc["objects"])
@@ -403,3 +405,14 @@ def check_photo_conf(conf: dict) -> None:
     if list(pc["places"][sp["train_towns"]:]) != list(pc["test_places"]):
         raise ValueError(f"photo.test_places {pc['test_places']} must be the last {sp['test_towns']} entries of "
                          f"photo.places (the cross-area towns), got {pc['places'][sp['train_towns']:]}")
+
+
+def check_tile_covers_patch(conf: dict, lat: float, where: str = "") -> None:
+    """Raise unless the per-frame tile (``satellite.tile_size`` px at ``mercator_mpp(lat, 18, 2)``) holds
+    the perturbed patch (``2 * photo.patch_half_m``) at latitude ``lat``."""
+    side = int(conf["satellite"]["tile_size"]) * mercator_mpp(lat, 18, 2)
+    need = 2 * float(conf["photo"]["patch_half_m"])
+    if side < need:
+        raise ValueError(f"photo place {where} at {lat:.2f} deg: satellite.tile_size "
+                         f"{conf['satellite']['tile_size']} px covers {side:.1f} m, the perturbed patch needs "
+                         f"{need:.1f} m; raise satellite.tile_size")

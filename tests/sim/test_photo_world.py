@@ -179,3 +179,25 @@ def test_shipped_roads_lie_on_their_images():
             p = ln["pts"]
             assert np.abs(p).max() < 0.75 * max(h * abs(src.transform.e), w * abs(src.transform.a)) * 111000 \
                 if src.crs.is_geographic else np.abs(p).max() < 0.75 * max(h, w) * abs(src.transform.a)
+
+
+def test_tile_must_hold_the_perturbed_patch_at_the_place_latitude():
+    from pureacl.sim.photo_world import check_tile_covers_patch
+
+    conf = load_config(DEFAULT_CONF, "sim_photo")
+    small = merge_strict(conf, {"satellite": {"tile_size": 512}})
+    check_tile_covers_patch(small, 30.22)  # Austin: 512 px x 0.258 m = 132 m
+    with pytest.raises(ValueError, match="tile_size"):
+        check_tile_covers_patch(small, 51.84)  # Gorinchem: 512 px x 0.1845 m = 94.5 m < 96.4 m
+    check_tile_covers_patch(conf, 51.84)
+
+
+@pytest.mark.skipif(not (orthophoto_dir() / "PROVENANCE.md").exists(), reason="shared orthophotos not present")
+def test_sim_photo_configs_fit_every_place():
+    from pureacl.sim.photo_world import check_tile_covers_patch
+
+    for name in ("sim_photo", "sim_photo_surround"):
+        conf = load_config(DEFAULT_CONF, name)
+        check_photo_conf(conf)
+        for place in conf["photo"]["places"]:
+            check_tile_covers_patch(conf, photo_origin(read_photo(PLACES[place])).lat, place)

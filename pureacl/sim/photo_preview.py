@@ -1,0 +1,90 @@
+"""Preview figure of a real-photo dataset: per place, a ground view beside the satellite patch the model
+gets (256 px at 0.32 m/px around the initial pose), with the true pose and the imagery credits.
+
+``python -m pureacl.sim.photo_preview data/photo_front docs/figures/photo_preview.png``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+from ..data.kitti import KittiCrossView, read_split  # noqa: E402
+from .photo import PLACES  # noqa: E402
+
+
+def _pick(root: Path) -> list[tuple[str, str, int]]:
+    """One (split, split line, town) per town: the middle frame of the town's first drive."""
+    splits = yaml.safe_load((root / "splits.yaml").read_text())
+    picks, seen = [], set()
+    for split in ("train", "test2"):
+        if not (root / f"{split}_files.txt").exists():
+            continue
+        entries = read_split(root, split)
+        for drive in splits.get(split, []):
+            town = json.loads((root / "logs" / drive / "meta.json").read_text())["town"]
+            frames = [e for e in entries if e.drive == drive]
+            if frames and town not in seen:
+                seen.add(town)
+                picks.append((split, frames[len(frames) // 2].line(), town))
+    return picks
+
+
+def make_photo_figure(root: str | Path, out: str | Path) -> Path:
+    """Write the preview figure of the dataset at ``root`` (KITTI layout) to ``out``."""
+    root = Path(root)
+    conf = yaml.safe_load((root / "sim_config.yaml").read_text())
+    places = conf["photo"]["places"]
+    picks = _pick(root)
+    fig, axes = plt.subplots(len(picks), 2, figsize=(9.5, 2.15 * len(picks)),
+                             gridspec_kw={"width_ratios": [3.3, 1.0]})
+    axes = np.atleast_2d(axes)
+    for row, (_split, line, town) in enumerate(picks):
+        ds = KittiCrossView(root, [line], {"seed": 0})
+        s = ds[0]
+        img = s["images"][0].permute(1, 2, 0).numpy()
+        sat = s["sat_image"].permute(1, 2, 0).numpy()
+        uv = s["sat_camera"].world2image(s["T_gt"].t[None].double()).numpy()[0]
+        yaw = float(s["T_gt"].yaw)
+        ax = axes[row, 0]
+        ax.imshow(img)
+        spec = PLACES[places[town]]
+        role = "held-out test place (test2)" if places[town] in conf["photo"]["test_places"] else "training place"
+        ax.set_title(f"{spec.place}: ray-cast ground view ({role})", fontsize=8, loc="left")
+        ax.text(0, -0.08, f"imagery: {spec.credit}", transform=ax.transAxes, fontsize=6, va="top")
+        ax.axis("off")
+        ax = axes[row, 1]
+        ax.imshow(sat)
+        ax.plot(uv[0], uv[1], "o", ms=4, color="yellow")
+        ax.arrow(uv[0], uv[1], 18 * np.cos(yaw), -18 * np.sin(yaw), color="yellow", width=1.5)
+        ax.set_title("satellite patch, 82 m", fontsize=8)
+        ax.axis("off")
+    fig.suptitle("pureacl sim --config sim_photo: real orthophotos as satellite map and ground texture, "
+                 "procedural occluders", fontsize=9)
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("root")
+    p.add_argument("out")
+    a = p.parse_args(argv)
+    print(make_photo_figure(a.root, a.out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
