@@ -18,9 +18,9 @@ default_conf: dict[str, Any] = {
     "zenoh": {
         "mode": "peer",  # peer | client | router
         "connect": [],  # e.g. ["tcp/zenoh-router:7447"]
-        "listen": [],
+        "listen": [],  # empty: the config file's, else loopback only (peer tcp/127.0.0.1:0, router :7447)
         "config_file": None,  # pass-through zenoh JSON5 config (TLS, auth, ACL); the keys above override it
-        "multicast_scouting": True,
+        "multicast_scouting": None,  # true/false override the config file; null keeps the file's (zenoh: on)
     },
     "prefix": "pureacl/v1",
     "instance": "svc-0",

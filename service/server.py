@@ -39,7 +39,7 @@ from .journal import Journal
 from .localizer import Localizer, ModelLocalizer, Rig, patch_geometry
 from .synthetic import OracleLocalizer
 from .vehicles import VehicleSetup, load_vehicle_setup, open_vehicle_map
-from .zconf import make_zenoh_config
+from .zconf import endpoints, make_zenoh_config, security_warnings
 
 log = logging.getLogger(__name__)
 
@@ -326,11 +326,27 @@ class Service:
 
     # lifecycle -----------------------------------------------------------------------------
     def start(self) -> Service:
-        self.session = zenoh.open(make_zenoh_config(self.conf["zenoh"]))
+        zc = make_zenoh_config(self.conf["zenoh"])
+        mode = self.conf["zenoh"]["mode"]
+        self.session = zenoh.open(zc)
+        log.info("zenoh %s session %s: listening on %s (port 0: chosen by the system), connecting to %s",
+                 mode, self.session.zid(), endpoints(zc, "listen", mode) or "nothing", endpoints(zc, "connect", mode)
+                 or "nothing")
+        for warning in security_warnings(zc, mode):
+            log.warning("SECURITY: %s", warning)
         prefix = self.conf["prefix"]
+        # exact keys per served vehicle (an access-control list that confines a vehicle's user to its own
+        # prefix lets these declarations through, not a wildcard); the shard wildcards only catch inputs for
+        # vehicles this instance does not serve (unknown_vehicle)
+        for w in self.workers.values():
+            for cam in w.rig.names:
+                for key in (w.keys.image(cam), w.keys.calibration(cam)):
+                    self._decls.append(self.session.declare_subscriber(key, self._on_sample))
+            for key in (w.keys.gps, w.keys.odom):
+                self._decls.append(self.session.declare_subscriber(key, self._on_sample))
         for shard in self.conf["shard"]:
             for tail in ("camera/*/image", "camera/*/calibration", "gps", "odom"):
-                self._decls.append(self.session.declare_subscriber(f"{prefix}/{shard}/{tail}", self._on_sample))
+                self._decls.append(self.session.declare_subscriber(f"{prefix}/{shard}/{tail}", self._on_unserved))
         inst = f"{prefix}/_service/{self.conf['instance']}"
         self._decls.append(self.session.declare_queryable(f"{inst}/status", self._on_status_query))
         self._decls.append(self.session.liveliness().declare_token(f"{inst}/alive"))
@@ -369,6 +385,19 @@ class Service:
         self.close()
 
     # callbacks (enqueue only) --------------------------------------------------------------
+    def _on_unserved(self, sample: zenoh.Sample) -> None:
+        """Shard wildcard: inputs of served vehicles arrive on their exact subscriptions, so only the
+        rest (unknown vehicles, unknown cameras, malformed keys) is handled here."""
+        key = str(sample.key_expr)
+        try:
+            vehicle, stream, camera = P.parse_key(self.conf["prefix"], key)
+        except P.BadInput:
+            vehicle, stream, camera = None, None, None
+        w = self.workers.get(vehicle)
+        if w is not None and (stream in ("gps", "odom") or camera in w.rig.names):
+            return
+        self._on_sample(sample)
+
     def _on_sample(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         payload = sample.payload.to_bytes()

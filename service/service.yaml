@@ -2,9 +2,10 @@
 zenoh:
   mode: peer                 # peer | client | router
   connect: []                # e.g. [tcp/zenoh-router:7447]
-  listen: []
+  listen: []                 # empty: the config file's, else loopback only (docs/SECURITY.md)
   config_file: null          # zenoh JSON5 file for TLS, authentication, access control; keys above win
-  multicast_scouting: true
+                             # (but plain listen/connect endpoints never replace its tls/ ones: refused)
+  multicast_scouting: null   # true/false override the config file; null keeps its value (zenoh default: on)
 prefix: pureacl/v1
 instance: svc-0
 shard: ["*"]                 # vehicle key chunks served by this instance (e.g. ["fleet-a-$*"])
