@@ -67,6 +67,39 @@ def topic_key(domain: int, topic: str, msgtype: str) -> str:
     return f"{domain}/{name}/{dds_type_name(msgtype)}/{type_hash(msgtype)}"
 
 
+# graph discovery (rmw_zenoh liveliness tokens) ------------------------------------------------
+QOS_DEFAULT = "::,10:,:,:,,"  # reliable, volatile, keep-last 10 (only values that differ from rmw_zenoh's are written)
+QOS_BEST_EFFORT = "2::,10:,:,:,,"  # best effort: matches reliable and best-effort publishers alike
+
+
+def mangle(name: str) -> str:
+    """rmw_zenoh's name mangling: every ``/`` becomes ``%`` (so an empty namespace ``/`` is ``%``)."""
+    return name.replace("/", "%")
+
+
+def liveliness_key(domain: int, zid: str, nid: int, eid: int, kind: str, node: str, namespace: str = "/",
+                   enclave: str = "/", topic: str | None = None, msgtype: str | None = None,
+                   qos: str = QOS_DEFAULT) -> str:
+    """rmw_zenoh (Jazzy) liveliness token of a node (``NN``), publisher (``MP``) or subscription (``MS``):
+
+    ``@ros2_lv/<domain>/<zid>/<nid>/<eid>/<kind>/<enclave>/<namespace>/<node>[/<topic>/<type>/<hash>/<qos>]``
+    """
+    if kind not in ("NN", "MP", "MS"):
+        raise ValueError(f"entity kind {kind!r}: NN, MP or MS")
+    parts = ["@ros2_lv", str(domain), zid, str(nid), str(eid), kind, mangle(enclave), mangle(namespace), mangle(node)]
+    if kind != "NN":
+        if topic is None or msgtype is None:
+            raise ValueError("a publisher or subscription token needs its topic and type")
+        parts += [mangle(topic if topic.startswith("/") else "/" + topic), dds_type_name(msgtype), type_hash(msgtype),
+                  qos]
+    return "/".join(parts)
+
+
+def node_name(instance: str) -> str:
+    """A valid ROS 2 node name for a service instance (letters, digits and underscores)."""
+    return "pureacl_" + "".join(c if c.isalnum() else "_" for c in instance)
+
+
 # attachment ---------------------------------------------------------------------------------
 def _leb128(n: int) -> bytes:
     out = bytearray()

@@ -456,22 +456,36 @@ class Service:
 
     # ROS 2 ---------------------------------------------------------------------------------
     def _declare_ros(self) -> None:
+        """ROS 2 subscriptions and publishers on rmw_zenoh keys, announced in the ROS graph with rmw_zenoh's
+        liveliness tokens (one node, one token per publisher and subscription), so that ``ros2 topic list``
+        and ``ros2 topic echo /car1/pose`` work without ``--type``."""
         rc = self.conf["ros2"]
         if not rc["enabled"]:
             return
+        zid, node, dom = str(self.session.zid()), ros2.node_name(self.conf["instance"]), rc["domain"]
+        eids = iter(range(1, 1 << 31))
+
+        def announce(kind: str, topic: str, msgtype: str, qos: str) -> None:
+            key = ros2.liveliness_key(dom, zid, 0, next(eids), kind, node, topic=topic, msgtype=msgtype, qos=qos)
+            self._decls.append(self.session.liveliness().declare_token(key))
+
+        self._decls.append(self.session.liveliness().declare_token(ros2.liveliness_key(dom, zid, 0, 0, "NN", node)))
         for vehicle, topics in rc["topics"].items():
             w = self.workers.get(vehicle)
             if w is None:
                 raise ValueError(f"ros2.topics names vehicle {vehicle!r}, which this instance does not serve")
             for cam, topic in (topics.get("images") or {}).items():
-                key = ros2.topic_key(rc["domain"], topic, ros2.IMAGE)
+                key = ros2.topic_key(dom, topic, ros2.IMAGE)
                 self._decls.append(self.session.declare_subscriber(key, _ros_image_cb(w, cam, key)))
+                announce("MS", topic, ros2.IMAGE, ros2.QOS_BEST_EFFORT)
             for stream, msgtype in (("gps", ros2.NAVSATFIX), ("odom", ros2.ODOMETRY)):
                 if topics.get(stream):
-                    key = ros2.topic_key(rc["domain"], topics[stream], msgtype)
+                    key = ros2.topic_key(dom, topics[stream], msgtype)
                     self._decls.append(self.session.declare_subscriber(key, _ros_fifo_cb(w, "ros_" + stream, key)))
+                    announce("MS", topics[stream], msgtype, ros2.QOS_BEST_EFFORT)
             if topics.get("pose"):
-                self._ros_pubs[vehicle] = (ros2.topic_key(rc["domain"], topics["pose"], ros2.POSE_COV), 0)
+                self._ros_pubs[vehicle] = (ros2.topic_key(dom, topics["pose"], ros2.POSE_COV), 0)
+                announce("MP", topics["pose"], ros2.POSE_COV, ros2.QOS_DEFAULT)
 
     def publish_ros_pose(self, vehicle: str, body: dict) -> None:
         if vehicle not in self._ros_pubs:
