@@ -61,7 +61,9 @@ default_conf: dict[str, Any] = {
     "limits": {"max_payload_bytes": 8 << 20, "max_image_side": 4096, "max_future_s": 60.0},
     "journal": {"path": "service_journal.sqlite"},  # ":memory:" disables restart recovery
     "status": {"latency_window": 1000},
-    "ros2": {"enabled": False, "domain": 0, "frame_id": "map", "topics": {}},
+    # odom_form: what of a nav_msgs/Odometry is fused: "pose" (its pose, as motion between readings:
+    # FusionEngine.add_odometry_pose) or "twist" (twist.linear.x, twist.angular.z and their variances)
+    "ros2": {"enabled": False, "domain": 0, "frame_id": "map", "topics": {}, "odom_form": "pose"},
     # ros2.topics: vehicle -> {images: {cam: /topic}, gps: /topic, odom: /topic, pose: /topic}
 }
 

@@ -24,7 +24,7 @@ from pureacl.geometry import GeoOrigin, Pose2
 
 from .journal import Journal
 from .localizer import Localizer
-from .protocol import BadInput, GpsMsg, OdomMsg
+from .protocol import BadInput, GpsMsg, OdomMsg, OdomPoseMsg
 from .provisional import ProvisionalPose
 
 log = logging.getLogger(__name__)
@@ -128,7 +128,13 @@ class VehicleProcessor:
 
     def _apply(self, rec: dict) -> None:
         t, stamp = rec["type"], rec["stamp"]
-        if t == "odom":
+        if t == "odom_pose":
+            cov = np.asarray(rec["cov"], float) if rec.get("cov") is not None else None
+            self.engine.add_odometry_pose(stamp, np.asarray(rec["pose"], float), cov)
+            self.provisional.on_odom_pose(stamp, np.asarray(rec["pose"], float),
+                                          float(cov[2, 2]) if cov is not None else 1e-4)
+            self.clock.accept("odom", stamp)
+        elif t == "odom":
             self.engine.add_odometry(stamp, rec["v"], rec["yaw_rate"], rec["var_v"], rec["var_w"])
             self.provisional.on_odom(stamp, rec["v"], rec["yaw_rate"], rec["var_v"], rec["var_w"])
             self.clock.accept("odom", stamp)
@@ -170,8 +176,9 @@ class VehicleProcessor:
         return out
 
     # measurements -------------------------------------------------------------------------
-    def on_odom(self, m: OdomMsg) -> None:
-        self._guarded(self._on_odom, m)
+    def on_odom(self, m: OdomMsg | OdomPoseMsg) -> None:
+        """Odometry in twist form (``FusionEngine.add_odometry``) or pose form (``add_odometry_pose``)."""
+        self._guarded(self._on_odom_pose if isinstance(m, OdomPoseMsg) else self._on_odom, m)
 
     def on_gps(self, m: GpsMsg) -> None:
         self._guarded(self._on_gps, m)
@@ -196,6 +203,15 @@ class VehicleProcessor:
         self.clock.check("odom", m.stamp)
         rec = {"type": "odom", "stamp": m.stamp, "v": m.v, "yaw_rate": m.yaw_rate, "var_v": m.var_v,
                "var_w": m.var_yaw_rate}
+        self.journal.append(self.name, rec)
+        self._apply(rec)
+        self.counters["odom"] += 1
+
+    def _on_odom_pose(self, m: OdomPoseMsg) -> None:
+        self.clock.check("odom", m.stamp)
+        rec = {"type": "odom_pose", "stamp": m.stamp, "pose": m.pose.tolist()}
+        if m.cov is not None:
+            rec["cov"] = m.cov.tolist()
         self.journal.append(self.name, rec)
         self._apply(rec)
         self.counters["odom"] += 1

@@ -226,6 +226,13 @@ class OdomMsg:
 
 
 @dataclass
+class OdomPoseMsg:
+    stamp: float
+    pose: np.ndarray  # [3] (x, y, yaw) of the odometry source in its own fixed frame, m and rad (CCW)
+    cov: np.ndarray | None  # [3, 3] motion covariance since the previous one (Pose2 tangent of the earlier frame)
+
+
+@dataclass
 class CalibrationMsg:
     camera: str
     K: np.ndarray  # [3, 3]
@@ -397,10 +404,28 @@ def encode_odom(stamp: float, v: float, yaw_rate: float, var_v: float, var_yaw_r
                  "var_v": float(var_v), "var_yaw_rate": float(var_yaw_rate)})
 
 
-def decode_odom(payload: bytes, limits: Limits) -> OdomMsg:
-    """Wire bytes -> :class:`OdomMsg` (twist form: forward speed and yaw rate with variances)."""
+def encode_odom_pose(stamp: float, x: float, y: float, yaw: float, cov=None) -> bytes:
+    """Odometry in pose form (``"form": "pose"``); ``cov`` [3, 3] optional."""
+    head = {"type": "odom", "form": "pose", "stamp": float(stamp), "x": float(x), "y": float(y), "yaw": float(yaw)}
+    if cov is not None:
+        head["cov"] = np.asarray(cov, float).reshape(3, 3).tolist()
+    return pack(head)
+
+
+def decode_odom(payload: bytes, limits: Limits) -> OdomMsg | OdomPoseMsg:
+    """Wire bytes -> :class:`OdomMsg` (twist form: forward speed and yaw rate with variances, the default)
+    or :class:`OdomPoseMsg` (``"form": "pose"``: x, y, yaw in the odometry's own frame, optional ``cov``)."""
     header, _ = unpack(payload, "odom", limits.max_payload_bytes)
     stamp = _number(header, "stamp", "odom")
+    form = header.get("form", "twist")
+    if form == "pose":
+        x, y, yaw = (_number(header, k, "odom") for k in ("x", "y", "yaw"))
+        if max(abs(x), abs(y)) > 1e7:
+            raise BadInput("malformed", f"odom pose ({x}, {y}) m out of range")
+        cov = _matrix(header, "cov", 3, "odom") if header.get("cov") is not None else None
+        return OdomPoseMsg(stamp, np.array([x, y, yaw]), cov)
+    if form != "twist":
+        raise BadInput("malformed", f"odom.form must be \"twist\" or \"pose\", got {form!r}")
     v, w, var_v, var_w = (_number(header, k, "odom") for k in ("v", "yaw_rate", "var_v", "var_yaw_rate"))
     if abs(v) > 100.0 or abs(w) > 10.0:
         raise BadInput("malformed", f"odom speed {v} m/s or yaw rate {w} rad/s out of range")

@@ -61,6 +61,24 @@ class ProvisionalPose:
         x, s, var_th = self._advance(stamp)
         self.states.append((float(stamp), x, s, var_th, (float(v), float(yaw_rate), float(var_v), float(var_w))))
 
+    def on_odom_pose(self, stamp: float, pose: np.ndarray, var_w: float = 1e-4) -> None:
+        """Odometry in pose form: the motion since the previous pose, turned into the held speed and yaw rate
+        of the interval (the dead reckoning then reproduces that motion)."""
+        prev = getattr(self, "_last_pose", None)
+        self._last_pose = (float(stamp), np.asarray(pose, float).copy())
+        if prev is None or stamp <= prev[0]:
+            return
+        dt = stamp - prev[0]
+        d = self._last_pose[1] - prev[1]
+        c, s = np.cos(prev[1][2]), np.sin(prev[1][2])
+        forward = c * d[0] + s * d[1]
+        w = float(np.remainder(d[2] + np.pi, 2 * np.pi) - np.pi) / dt
+        if self.states:  # the reading of [prev, stamp] is held from prev on
+            t0, x0, s0, v0, _ = self.states[-1]
+            if t0 == prev[0]:
+                self.states[-1] = (t0, x0, s0, v0, (forward / dt, w, 0.0, var_w))
+        self.on_odom(stamp, forward / dt, w, 0.0, var_w)
+
     def on_gps(self, stamp: float, p_enu: np.ndarray, cov: np.ndarray) -> None:
         """A fix at ``stamp`` (ENU position [2] m, covariance [2, 2] m²)."""
         var = float(np.linalg.eigvalsh(np.asarray(cov, float)).max())

@@ -205,10 +205,13 @@ class VehicleWorker:
         elif item.stream == "ros_gps":
             stamp, lat, lon, alt, cov = ros2.cdr_to_navsatfix(item.payload)
             self.proc.on_gps(P.decode_gps(P.encode_gps(stamp, lat, lon, alt, cov), lim))
-        elif item.stream == "ros_odom":
+        elif item.stream == "ros_odom":  # nav_msgs/Odometry: its pose (ros2.odom_form pose) or its twist
             o = ros2.cdr_to_odometry(item.payload)
-            self.proc.on_odom(P.decode_odom(P.encode_odom(o["stamp"], o["v"], o["yaw_rate"], o["var_v"],
-                                                          o["var_yaw_rate"]), lim))
+            if self.svc.conf["ros2"]["odom_form"] == "pose":
+                msg = P.encode_odom_pose(o["stamp"], o["x"], o["y"], o["yaw"])
+            else:
+                msg = P.encode_odom(o["stamp"], o["v"], o["yaw_rate"], o["var_v"], o["var_yaw_rate"])
+            self.proc.on_odom(P.decode_odom(msg, lim))
 
     def _calibrate(self, c: P.CalibrationMsg) -> None:
         if c.camera not in self.rig.names:

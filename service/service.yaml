@@ -48,3 +48,4 @@ ros2:
   domain: 0
   frame_id: map
   topics: {}
+  odom_form: pose            # nav_msgs/Odometry: pose (motion between poses) | twist (speed + yaw rate)

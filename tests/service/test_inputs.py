@@ -225,3 +225,41 @@ def _offline_conf(drive):
 
     return load_service_config(update={"vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
                                        "localizer": {"kind": "oracle"}, "journal": {"path": ":memory:"}})
+
+
+def test_odometry_in_pose_form_is_decoded_strictly_and_fused(drive1):
+    """``"form": "pose"`` odometry (x, y, yaw in the odometry's own frame) drives fusion like the twist form."""
+    from service.drive import events
+    from service.journal import Journal
+    from service.offline import feed_sensor
+    from service.server import build_processor
+    from service.vehicles import load_vehicle_setup
+
+    m = P.decode_odom(P.encode_odom_pose(2.0, 1.0, -2.0, 0.5, np.diag([0.01, 0.01, 1e-4])), LIM)
+    assert isinstance(m, P.OdomPoseMsg) and m.stamp == 2.0 and m.pose.tolist() == [1.0, -2.0, 0.5]
+    for bad in ({"form": "velocity"}, {"x": True}, {"cov": [[1, 0], [0, 1]]}):
+        head = {"schema": 1, "type": "odom", "form": "pose", "stamp": 1.0, "x": 0.0, "y": 0.0, "yaw": 0.0, **bad}
+        with pytest.raises(P.BadInput):
+            P.decode_odom(json.dumps(head).encode(), LIM)
+    conf = _offline_conf(drive1)
+    setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
+    runs = {}
+    for form in ("twist", "pose"):
+        proc = build_processor("car1", setup, conf, Journal(":memory:"), lambda n, s, c: OracleLocalizer(s.drive_dir))
+        odo, last, fused = np.array([5.0, -3.0, 1.0]), None, []  # any fixed frame of the odometry's own
+        for ev in events(drive1):
+            if ev.kind == "odom" and form == "pose":
+                d = ev.data
+                if last is not None:
+                    dt = ev.stamp - last[0]
+                    odo = odo + [last[1] * dt * np.cos(odo[2]), last[1] * dt * np.sin(odo[2]), last[2] * dt]
+                last = (ev.stamp, d["v"], d["yaw_rate"])
+                proc.on_odom(P.OdomPoseMsg(ev.stamp, odo.copy(), None))
+            elif not feed_sensor(proc, ev):
+                outs = proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)})
+                fused += [o.body for o in outs if o.stream == "pose/fused" and not o.body["initializing"]]
+        runs[form] = fused
+    gt_t, gt = ground_truth(drive1)
+    for form, fused in runs.items():
+        err = [np.hypot(*(gt[np.argmin(np.abs(gt_t - p["stamp"])), :2] - [p["x"], p["y"]])) for p in fused]
+        assert len(fused) > 20 and np.median(err) < 0.5, (form, np.median(err))

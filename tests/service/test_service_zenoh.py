@@ -198,13 +198,17 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
         pubs = {k: client.declare_publisher(k) for k in keys}
         assert wait_until(lambda: all(p.matching_status.matching for p in pubs.values()), 20), \
             "the service never subscribed to its ROS 2 topics"
-        n_gps = 0
+        n_gps, odo, last = 0, np.zeros(3), None  # nav_msgs/Odometry carries the dead-reckoned pose (fused)
         for ev in events(drive1):
             d = ev.data
             n_gps += ev.kind == "gps"
             if ev.kind == "odom":
+                if last is not None:
+                    dt = ev.stamp - last[0]
+                    odo = odo + [last[1] * dt * np.cos(odo[2]), last[1] * dt * np.sin(odo[2]), last[2] * dt]
+                last = (ev.stamp, d["v"], d["yaw_rate"])
                 key = ros2.topic_key(7, topics["odom"], ros2.ODOMETRY)
-                buf = ros2.odometry_to_cdr(ev.stamp, "odom", "base_link", 0, 0, 0, d["v"], d["yaw_rate"],
+                buf = ros2.odometry_to_cdr(ev.stamp, "odom", "base_link", *odo, d["v"], d["yaw_rate"],
                                            d["var_v"], d["var_yaw_rate"])
             elif ev.kind == "gps":
                 key = ros2.topic_key(7, topics["gps"], ros2.NAVSATFIX)
