@@ -125,6 +125,22 @@ def check_patch_fits(tile_camera: OrthoCamera, p_gt_map: torch.Tensor, patch_siz
             "reduce sat_size/sat_mpp/offset ranges or use larger tiles")
 
 
+def resample_rgb(src: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, decimation: float) -> np.ndarray:
+    """The one satellite resampler (training patches, evaluation, the service's tiles).
+
+    Args:
+        src: [H, W, 3] uint8 source image; map_x, map_y: [S, S] source pixel (pixel-centre
+            convention) of each output pixel; decimation: source pixels per output pixel.
+    Returns:
+        [S, S, 3] uint8: a Gaussian low-pass of sigma ``0.5 sqrt(d^2 - 1)`` first when the source is
+        decimated by d > 1.2 (against aliasing), then bilinear, the border replicated.
+    """
+    if decimation > 1.2:
+        src = cv2.GaussianBlur(src, (0, 0), sigmaX=0.5 * math.sqrt(decimation**2 - 1))
+    return cv2.remap(src, map_x.astype(np.float32), map_y.astype(np.float32), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE)
+
+
 def cut_patch(tile_rgb: np.ndarray, tile_camera: OrthoCamera, patch_size: int,
               patch_mpp: float) -> tuple[torch.Tensor, OrthoCamera]:
     """Resample a north-up patch centred on the map origin (0, 0) out of a tile.
@@ -137,15 +153,12 @@ def cut_patch(tile_rgb: np.ndarray, tile_camera: OrthoCamera, patch_size: int,
     """
     patch_cam = OrthoCamera.centred(patch_size, patch_size, patch_mpp, 0.0, 0.0, dtype=torch.float64)
     tile_cam = tile_camera.to(torch.float64)
+    # the map is affine between the two north-up cameras: uv_tile = scale * uv_patch + b
     scale = patch_mpp / float(tile_cam.mpp)
-    src = tile_rgb
-    if scale > 1.2:  # low-pass before decimation, against aliasing
-        src = cv2.GaussianBlur(tile_rgb, (0, 0), sigmaX=0.5 * math.sqrt(scale**2 - 1))
-    # the map is affine between the two north-up cameras: uv_tile = a * uv_patch + b
-    b = tile_cam.world2image(patch_cam.image2world(torch.zeros(1, 2, dtype=torch.float64)))[0]
-    M = np.array([[scale, 0.0, float(b[0])], [0.0, scale, float(b[1])]])
-    out = cv2.warpAffine(src, M, (patch_size, patch_size), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                         borderMode=cv2.BORDER_REFLECT)
+    b = tile_cam.world2image(patch_cam.image2world(torch.zeros(1, 2, dtype=torch.float64)))[0].numpy()
+    g = np.arange(patch_size, dtype=np.float64) * scale
+    map_x, map_y = np.meshgrid(g + b[0], g + b[1])
+    out = resample_rgb(tile_rgb, map_x, map_y, scale)
     img = torch.from_numpy(np.ascontiguousarray(out)).permute(2, 0, 1).to(SAMPLE_DTYPE) / 255.0
     return img, patch_cam.to(SAMPLE_DTYPE)
 

@@ -25,7 +25,7 @@ import torch
 from pureacl.geometry import GeoOrigin, OrthoCamera, mercator_mpp
 from pureacl.geometry.geodesy import TILE_SIZE, global_px_to_latlon, latlon_to_global_px
 
-from .sample import read_rgb_uint8, write_rgb_uint8
+from .sample import read_rgb_uint8, resample_rgb, write_rgb_uint8
 
 
 class MapCoverageError(LookupError):
@@ -141,11 +141,7 @@ class TileSource:
                 mosaic[j * TILE_SIZE:(j + 1) * TILE_SIZE, i * TILE_SIZE:(i + 1) * TILE_SIZE] = (
                     missing_fill if t is None else t)
         scale = mpp / mercator_mpp(lat, self.zoom, 1)
-        if scale > 1.2:  # low-pass before decimating
-            mosaic = cv2.GaussianBlur(mosaic, (0, 0), sigmaX=0.5 * math.sqrt(scale**2 - 1))
-        map_x = (gx - xs.start * TILE_SIZE - 0.5).astype(np.float32)
-        map_y = (gy - ys.start * TILE_SIZE - 0.5).astype(np.float32)
-        out = cv2.remap(mosaic, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = resample_rgb(mosaic, gx - xs.start * TILE_SIZE - 0.5, gy - ys.start * TILE_SIZE - 0.5, scale)
         return out, cam
 
     def close(self) -> None:
