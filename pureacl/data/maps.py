@@ -38,7 +38,8 @@ import cv2
 import numpy as np
 import torch
 
-from pureacl.geometry import GeoOrigin, OrthoCamera
+from pureacl.geometry import GeoOrigin, OrthoCamera, mercator_mpp
+from pureacl.geometry.geodesy import TILE_SIZE, latlon_to_global_px
 
 from .tiles import MapCoverageError, TileSource
 
@@ -81,7 +82,7 @@ def open_map(source: str | Path, zoom: int | None = None, cache_dir: str | Path 
         raise FileNotFoundError(f"map source not found: {path}")
     if path.is_file() and path.suffix.lower() in GEOTIFF_SUFFIXES:
         return GeoTiffSource(path)
-    return TileSource(path, zoom if zoom is not None else highest_zoom(path))
+    return XyzSource(path, zoom if zoom is not None else highest_zoom(path))
 
 
 def highest_zoom(path: str | Path) -> int:
@@ -111,15 +112,17 @@ def map_centre(source: MapSource) -> tuple[float, float] | None:
 
 
 # patch geometry --------------------------------------------------------------------------------
-def _interp_matrix(size: int, nodes: np.ndarray) -> np.ndarray:
-    """[size, G] weights that interpolate values at ``nodes`` (increasing pixel indices) linearly."""
-    W = np.zeros((size, len(nodes)))
+def _upsample(coarse: np.ndarray, size: int, nodes: np.ndarray) -> np.ndarray:
+    """[G, G] values at pixel indices ``nodes`` (rows and columns) -> [size, size], bilinearly.
+
+    Written with indexing and broadcasting, not a matrix product: tiny BLAS calls in a process whose
+    cores are busy (torch, zenoh, other jobs) can cost tens of milliseconds with threaded BLAS.
+    """
     i = np.arange(size, dtype=float)
     j = np.clip(np.searchsorted(nodes, i, side="right") - 1, 0, len(nodes) - 2)
     t = (i - nodes[j]) / (nodes[j + 1] - nodes[j])
-    W[np.arange(size), j] = 1 - t
-    W[np.arange(size), j + 1] = t
-    return W
+    rows = (1 - t)[:, None] * coarse[j] + t[:, None] * coarse[j + 1]  # [size, G]
+    return (1 - t)[None, :] * rows[:, j] + t[None, :] * rows[:, j + 1]
 
 
 def _coarse_grid(size_px: int, mpp: float, lat: float, lon: float, origin: GeoOrigin, g: int = 9
@@ -132,6 +135,47 @@ def _coarse_grid(size_px: int, mpp: float, lat: float, lon: float, origin: GeoOr
     E, N = np.meshgrid(e0 + u, n0 - u)  # rows go south
     plat, plon, _ = origin.from_enu(E, N, np.zeros_like(E))
     return cam, nodes, plat, plon
+
+
+class _CoarseGridPatches:
+    """Patch cutting for Web-Mercator tiles with the exact geodesy evaluated on a coarse grid only.
+
+    :meth:`TileSource.patch` maps every one of the S x S pixel centres ENU -> geodetic -> Mercator;
+    over a patch (tens of metres) that mapping is smooth to far below a pixel, so here it is evaluated
+    at 9 x 9 nodes and interpolated bilinearly in between (the same pixels to well under 0.01 px, ~10x
+    less time: the patch cut no longer rivals the model's own time on the serving path).
+    """
+
+    zoom: int
+
+    def patch(self, lat: float, lon: float, size_px: int, mpp: float, origin: GeoOrigin | None = None,
+              missing_fill: int | None = None) -> tuple[np.ndarray, OrthoCamera]:
+        """Same contract as :meth:`pureacl.data.tiles.TileSource.patch`."""
+        origin = origin or GeoOrigin(lat, lon)
+        cam, nodes, plat, plon = _coarse_grid(size_px, mpp, lat, lon, origin)
+        cgx, cgy = latlon_to_global_px(plat, plon, self.zoom)
+        gx, gy = _upsample(cgx, size_px, nodes), _upsample(cgy, size_px, nodes)
+        xs, ys = self._tile_range(gx, gy)
+        missing = self._missing(xs, ys)
+        if missing and missing_fill is None:
+            raise MapCoverageError(f"{len(missing)} tile(s) missing at zoom {self.zoom} for a {size_px} px patch "
+                                   f"at ({lat:.6f}, {lon:.6f}), e.g. {missing[:4]} in {self.path}")
+        mosaic = np.empty((len(ys) * TILE_SIZE, len(xs) * TILE_SIZE, 3), np.uint8)
+        for j, y in enumerate(ys):
+            for i, x in enumerate(xs):
+                t = self.tile(x, y)
+                mosaic[j * TILE_SIZE:(j + 1) * TILE_SIZE, i * TILE_SIZE:(i + 1) * TILE_SIZE] = (
+                    missing_fill if t is None else t)
+        scale = mpp / mercator_mpp(lat, self.zoom, 1)
+        if scale > 1.2:  # low-pass before decimating
+            mosaic = cv2.GaussianBlur(mosaic, (0, 0), sigmaX=0.5 * math.sqrt(scale ** 2 - 1))
+        map_x = (gx - xs.start * TILE_SIZE - 0.5).astype(np.float32)
+        map_y = (gy - ys.start * TILE_SIZE - 0.5).astype(np.float32)
+        return cv2.remap(mosaic, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), cam
+
+
+class XyzSource(_CoarseGridPatches, TileSource):
+    """An XYZ folder or MBTiles file (:class:`~pureacl.data.tiles.TileSource`) with the fast patch cut."""
 
 
 class GeoTiffSource:
@@ -202,8 +246,7 @@ class GeoTiffSource:
         origin = origin or GeoOrigin(lat, lon)
         cam, nodes, plat, plon = _coarse_grid(size_px, mpp, lat, lon, origin)
         ccol, crow = self._pixels(plat, plon)
-        W = _interp_matrix(size_px, nodes)
-        col, row = W @ ccol @ W.T, W @ crow @ W.T  # [S, S]
+        col, row = _upsample(ccol, size_px, nodes), _upsample(crow, size_px, nodes)  # [S, S]
         c0, c1 = math.floor(col.min()) - 2, math.ceil(col.max()) + 3
         r0, r1 = math.floor(row.min()) - 2, math.ceil(row.max()) + 3
         if col.min() < -0.5 or row.min() < -0.5 or col.max() > self.ds.width - 0.5 or row.max() > self.ds.height - 0.5:
@@ -248,7 +291,7 @@ class GeoTiffSource:
         self.ds.close()
 
 
-class UrlTileSource(TileSource):
+class UrlTileSource(_CoarseGridPatches, TileSource):
     """XYZ tiles from an ``http(s)`` URL template, with a bounded on-disk cache.
 
     Args:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from pureacl.data.maps import GeoTiffSource, UrlTileSource, map_centre, open_map
+from pureacl.data.maps import GeoTiffSource, UrlTileSource, XyzSource, map_centre, open_map
 from pureacl.data.tiles import MapCoverageError, TileSource, write_xyz_tiles
 from pureacl.geometry import GeoOrigin, OrthoCamera
 
@@ -138,7 +138,7 @@ def test_url_template_matches_the_folder_and_caches_on_disk(tile_server, tmp_pat
     url = base + "/{z}/{x}/{y}.png"
     src = open_map(url, zoom=19, cache_dir=tmp_path / "cache")
     assert isinstance(src, UrlTileSource)
-    ref, ref_cam = TileSource(folder, 19).patch(LAT0, LON0, 200, 0.3)
+    ref, ref_cam = XyzSource(folder, 19).patch(LAT0, LON0, 200, 0.3)
     got, cam = src.patch(LAT0, LON0, 200, 0.3)
     np.testing.assert_array_equal(got, ref)
     torch.testing.assert_close(cam.data, ref_cam.data)
@@ -148,6 +148,20 @@ def test_url_template_matches_the_folder_and_caches_on_disk(tile_server, tmp_pat
     assert again.fetched == 0
     with pytest.raises(MapCoverageError, match="missing"):  # 404 outside the folder
         src.patch(LAT0 + 0.01, LON0, 200, 0.3)
+
+
+def test_fast_xyz_patch_matches_the_exact_per_pixel_cut(tile_server):
+    """The coarse-grid geodesy of XyzSource cuts the same pixels as TileSource's per-pixel mapping."""
+    _, folder, _ = tile_server
+    assert isinstance(open_map(folder), XyzSource)  # zoom: the folder's highest level
+    o = GeoOrigin(LAT0, LON0)
+    for de, dn, mpp in ((0.0, 0.0, 0.3), (13.3, -7.1, 0.45), (-20.0, 25.0, 0.2)):
+        lat, lon, _ = o.from_enu(de, dn)
+        exact, cam_e = TileSource(folder, 19).patch(float(lat), float(lon), 128, mpp, origin=o)
+        fast, cam_f = XyzSource(folder, 19).patch(float(lat), float(lon), 128, mpp, origin=o)
+        torch.testing.assert_close(cam_f.data, cam_e.data)
+        diff = np.abs(exact.astype(int) - fast)
+        assert diff.max() <= 1 and np.mean(diff > 0) < 1e-3
 
 
 def test_url_cache_is_bounded_and_failures_are_retried(tile_server, tmp_path):
