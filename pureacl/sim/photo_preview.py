@@ -69,7 +69,9 @@ def make_photo_figure(root: str | Path, out: str | Path) -> Path:
         ax.axis("off")
     fig.suptitle("pureacl sim --config sim_photo: real orthophotos as satellite map and ground texture, "
                  "procedural occluders", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    fig.text(0.01, 0.005, "Derived from the imagery credited under each view; as a derivative of CC BY-SA 4.0 "
+             "imagery (SpaceNet) this figure is shared under CC BY-SA 4.0.", fontsize=6)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
