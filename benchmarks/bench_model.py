@@ -136,6 +136,35 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
         out["whole frame (localize, early stop)"] = best_of(
             lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
                              b["T_init"]), repeats)
+        basin = model.conf["optimizer"]["basin"]
+        n_poses = len(range(-round(basin["xy_m"] / basin["xy_step_m"]), round(basin["xy_m"] / basin["xy_step_m"]) + 1))
+        n_poses = n_poses**2 * (2 * round(basin["yaw_deg"] / basin["yaw_step_deg"]) + 1)
+        out[f"basin search (coarsest level, {n_poses} poses, {basin['max_points']} points)"] = best_of(
+            lambda: model.basin(problems[0], T_init.data, st), repeats)
+        model.conf["optimizer"]["basin"]["enabled"] = True
+        try:
+            out["whole frame with the basin search"] = best_of(
+                lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
+                                 b["sat_camera"], b["T_init"]), repeats)
+        finally:
+            model.conf["optimizer"]["basin"]["enabled"] = False
+    return out
+
+
+# stable JSON keys of `--json`: row-name prefix -> key
+JSON_KEYS = {"whole frame (localize": "frame_ms", "LM 3 x": "lm_ms", "features (SAFCE": "features_ms",
+             "features, satellite": "sat_features_ms", "keypoints + fusion": "keypoints_ms",
+             "basin search": "basin_ms", "whole frame with the basin": "frame_basin_ms"}
+
+
+def json_figures(res: dict[str, tuple[float, float, float]]) -> dict[str, float]:
+    """Best wall ms per stage under the stable keys of :data:`JSON_KEYS` (the first LM row: the
+    keypoints found)."""
+    out: dict[str, float] = {}
+    for name, (best, _, _) in res.items():
+        for prefix, key in JSON_KEYS.items():
+            if name.startswith(prefix) and key not in out:
+                out[key] = round(best, 3)
     return out
 
 
@@ -208,9 +237,18 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=3, help="repeat the whole benchmark, keep each row's best")
     ap.add_argument("--learn-steps", type=int, default=0, help="also run the learning check (0: skip)")
     ap.add_argument("--write", action="store_true")
+    ap.add_argument("--json", default=None, help="write every figure here under stable keys "
+                    "(front.frame_ms, front.lm_ms, ..., surround.*, gauge_us)")
+    ap.add_argument("--checkpoint", default=None, help="time this checkpoint's model (default: the default config)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    model = PureACL().eval()
+    if args.checkpoint:
+        from pureacl.model import load_model
+
+        model = load_model(args.checkpoint)
+    else:
+        model = PureACL().eval()
+    figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
     lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
@@ -220,6 +258,7 @@ def main() -> None:
     for name, (N, W, H) in RIGS.items():
         runs = [bench_rig(model, make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
         res = {k: tuple(min(r[k][i] for r in runs) for i in range(3)) for k in runs[0]}
+        figures[name.split()[0]] = json_figures(res)
         lines += [f"| {name} | best wall ms | median wall ms | best CPU ms |", "| --- | --- | --- | --- |"]
         lines += [f"| {k} | {a:.1f} | {m:.1f} | {c:.1f} |" for k, (a, m, c) in res.items()]
         lines.append("")
@@ -227,7 +266,14 @@ def main() -> None:
     tiny = best_of(lambda: [x * x for _ in range(1000)], args.repeats)
     lines.append(f"- contention gauge: one tiny tensor op (x * x, 256 floats) took {tiny[0]:.2f} us wall, "
                  f"{tiny[2]:.2f} us CPU at best (about 1 us on an idle core)")
+    figures["gauge_us"] = round(tiny[0], 3)
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    figures["peak_rss_mib"] = round(rss / 1024, 1)
+    if args.json:
+        import json
+
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(figures, indent=1) + "\n")
     if args.learn_steps:
         lines.append(learning_check(args.learn_steps))
     lines.append(f"- peak RSS {rss / 1024:.0f} MiB (model + both rigs; {(rss - rss0) / 1024:.0f} MiB above "

@@ -450,10 +450,25 @@ def grid_costs(problem: LevelProblem, poses: torch.Tensor, st: LMSettings) -> tu
     return (w * rho).sum(-1) / n.clamp(min=1), n
 
 
+def strongest_points(problem: LevelProblem, k: int) -> LevelProblem:
+    """The problem restricted to its ``k`` valid points of largest ground weight (all when fewer)."""
+    P = problem.p3D_body.shape[1]
+    if P <= k:
+        return problem
+    score = torch.where(problem.valid, problem.w_grd, torch.full_like(problem.w_grd, -1.0))
+    idx = score.topk(k, dim=1).indices
+    take = lambda x: x.gather(1, idx.view(*idx.shape, *([1] * (x.dim() - 2))).expand(-1, -1, *x.shape[2:]))  # noqa: E731
+    return LevelProblem(take(problem.p3D_body), take(problem.valid), take(problem.f_grd), take(problem.w_grd),
+                        problem.sat)
+
+
 def basin_search(problem: LevelProblem, T_init: torch.Tensor, st: LMSettings, xy_m: float = 6.0,
-                 xy_step_m: float = 1.0, yaw_rad: float = 0.26, yaw_step_rad: float = 0.044,
-                 sep_m: float = 2.0, sep_rad: float = 0.09, temperature: float = 0.05) -> BasinResult:
-    """Dense cost over the prior's window (:func:`pose_grid`), its best pose and its landscape."""
+                 xy_step_m: float = 1.5, yaw_rad: float = 0.26, yaw_step_rad: float = 0.052,
+                 sep_m: float = 2.0, sep_rad: float = 0.09, temperature: float = 0.05,
+                 max_points: int = 128) -> BasinResult:
+    """Dense cost over the prior's window (:func:`pose_grid`), its best pose and its landscape,
+    on the ``max_points`` strongest points (:func:`strongest_points`)."""
+    problem = strongest_points(problem, max_points)
     poses = pose_grid(T_init, xy_m, xy_step_m, yaw_rad, yaw_step_rad)
     costs, n = grid_costs(problem, poses, st)
     costs = torch.where(n >= st.min_points, costs, torch.full_like(costs, float("inf")))

@@ -55,8 +55,9 @@ class PureACL(nn.Module):
                       "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True,
                       # inference only: dense cost search over the prior's window on the coarsest
                       # level; the LM starts in its best basin, its landscape feeds the covariance
-                      "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.0, "yaw_deg": 15.0,
-                                "yaw_step_deg": 2.5, "sep_m": 2.0, "sep_deg": 5.0, "temperature": 0.05}},
+                      "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.5, "yaw_deg": 15.0,
+                                "yaw_step_deg": 3.0, "sep_m": 2.0, "sep_deg": 5.0, "temperature": 0.05,
+                                "max_points": 128}},
         # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
         # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
         "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0,
@@ -219,7 +220,7 @@ class PureACL(nn.Module):
         b = self.conf["optimizer"]["basin"]
         return basin_search(problem, T, st, b["xy_m"], b["xy_step_m"], math.radians(b["yaw_deg"]),
                             math.radians(b["yaw_step_deg"]), b["sep_m"], math.radians(b["sep_deg"]),
-                            b["temperature"])
+                            b["temperature"], b["max_points"])
 
     def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor]
                    ) -> torch.Tensor:
