@@ -186,9 +186,20 @@ def local_crs(origin: GeoOrigin) -> CRS:
 def photo_origin(src: SourcePhoto) -> GeoOrigin:
     """The WGS 84 centre of the image's footprint (rounded to 1e-7 degrees), at altitude 0."""
     h, w = src.valid.shape
-    x0, y0 = src.transform @ (0, 0)
-    x1, y1 = src.transform @ (w, h)
-    west, south, east, north = transform_bounds(src.crs, "EPSG:4326", min(x0, x1), min(y0, y1), max(x0, x1),
+    return _footprint_centre(src.transform, src.crs, h, w)
+
+
+def place_origin(spec: PlaceSpec, root: str | Path | None = None) -> GeoOrigin:
+    """:func:`photo_origin` of a place from its georeference alone (no pixels are read)."""
+    with rasterio.open(place_path(spec, root)) as ds:
+        crs = ds.crs if ds.crs is not None else CRS.from_string(spec.crs)
+        return _footprint_centre(ds.transform, crs, ds.height, ds.width)
+
+
+def _footprint_centre(tf: rasterio.Affine, crs: CRS, h: int, w: int) -> GeoOrigin:
+    x0, y0 = tf @ (0, 0)
+    x1, y1 = tf @ (w, h)
+    west, south, east, north = transform_bounds(crs, "EPSG:4326", min(x0, x1), min(y0, y1), max(x0, x1),
                                                 max(y0, y1))
     return GeoOrigin(round((south + north) / 2, 7), round((west + east) / 2, 7), 0.0)
 

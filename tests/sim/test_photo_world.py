@@ -8,6 +8,8 @@ import cv2
 import numpy as np
 import pytest
 import rasterio
+import rasterio.crs
+import rasterio.warp
 from rasterio.transform import from_origin
 
 from pureacl.config import load_config, merge_strict
@@ -15,7 +17,7 @@ from pureacl.paths import orthophoto_dir
 from pureacl.sim import primitives as P
 from pureacl.sim.config import DEFAULT_CONF
 from pureacl.sim.generate import make_assets, make_renderer, plan_drives, resolve_rig, write_mask
-from pureacl.sim.photo import PLACES, PlaceSpec, photo_origin, read_photo
+from pureacl.sim.photo import PLACES, PlaceSpec, photo_origin, place_origin, place_path, read_photo
 from pureacl.sim.photo_world import (
     ROADS_DIR,
     PhotoAssets,
@@ -172,13 +174,18 @@ def test_every_shipped_geojson_is_lonlat_linestrings():
 @pytest.mark.skipif(not (orthophoto_dir() / "PROVENANCE.md").exists(), reason="shared orthophotos not present")
 def test_shipped_roads_lie_on_their_images():
     for f in sorted(ROADS_DIR.glob("*.geojson")):
-        src = read_photo(PLACES[f.stem])
-        origin = photo_origin(src)
-        h, w = src.valid.shape
+        spec = PLACES[f.stem]
+        origin = place_origin(spec)
+        with rasterio.open(place_path(spec)) as ds:
+            crs = ds.crs or rasterio.crs.CRS.from_string(spec.crs)
+            lon, lat = rasterio.warp.transform(crs, "EPSG:4326", [ds.bounds.left, ds.bounds.right],
+                                               [ds.bounds.bottom, ds.bounds.top])
+        corners = origin.to_enu(np.array(lat), np.array(lon), 0.0)[:, :2]
+        lo, hi = corners.min(0) - 60, corners.max(0) + 60  # traced lines may run a little past the edge
         for ln in load_centre_lines(f, origin):
-            p = ln["pts"]
-            assert np.abs(p).max() < 0.75 * max(h * abs(src.transform.e), w * abs(src.transform.a)) * 111000 \
-                if src.crs.is_geographic else np.abs(p).max() < 0.75 * max(h, w) * abs(src.transform.a)
+            assert (ln["pts"] > lo).all() and (ln["pts"] < hi).all(), f.stem
+            inside = ((ln["pts"] > corners.min(0)) & (ln["pts"] < corners.max(0))).all(1)
+            assert inside.mean() > 0.5, f.stem  # mostly over the image
 
 
 def test_tile_must_hold_the_perturbed_patch_at_the_place_latitude():
@@ -200,4 +207,4 @@ def test_sim_photo_configs_fit_every_place():
         conf = load_config(DEFAULT_CONF, name)
         check_photo_conf(conf)
         for place in conf["photo"]["places"]:
-            check_tile_covers_patch(conf, photo_origin(read_photo(PLACES[place])).lat, place)
+            check_tile_covers_patch(conf, place_origin(PLACES[place]).lat, place)
