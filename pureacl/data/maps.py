@@ -38,9 +38,10 @@ import cv2
 import numpy as np
 import torch
 
-from pureacl.geometry import GeoOrigin, OrthoCamera, mercator_mpp
-from pureacl.geometry.geodesy import TILE_SIZE, latlon_to_global_px
+from pureacl.geometry import GeoOrigin, OrthoCamera
+from pureacl.geometry.geodesy import latlon_to_global_px
 
+from .sample import resample_rgb
 from .tiles import MapCoverageError, TileSource
 
 GEOTIFF_SUFFIXES = (".tif", ".tiff", ".gtiff", ".cog")
@@ -138,40 +139,22 @@ def _coarse_grid(size_px: int, mpp: float, lat: float, lon: float, origin: GeoOr
 
 
 class _CoarseGridPatches:
-    """Patch cutting for Web-Mercator tiles with the exact geodesy evaluated on a coarse grid only.
+    """Patch pixels of Web-Mercator tiles with the exact geodesy evaluated on a coarse grid only.
 
     :meth:`TileSource.patch` maps every one of the S x S pixel centres ENU -> geodetic -> Mercator;
     over a patch (tens of metres) that mapping is smooth to far below a pixel, so here it is evaluated
-    at 9 x 9 nodes and interpolated bilinearly in between (the same pixels to well under 0.01 px, ~10x
-    less time: the patch cut no longer rivals the model's own time on the serving path).
+    at 9 x 9 nodes and interpolated bilinearly in between (the same pixels to well under 0.01 px, ~8x
+    less time: the patch cut no longer rivals the model's own time on the serving path). Everything
+    else (tiles, coverage, the one resampler) is :meth:`TileSource.patch`'s.
     """
 
     zoom: int
 
-    def patch(self, lat: float, lon: float, size_px: int, mpp: float, origin: GeoOrigin | None = None,
-              missing_fill: int | None = None) -> tuple[np.ndarray, OrthoCamera]:
-        """Same contract as :meth:`pureacl.data.tiles.TileSource.patch`."""
-        origin = origin or GeoOrigin(lat, lon)
+    def _patch_pixels(self, size_px: int, mpp: float, lat: float, lon: float,
+                      origin: GeoOrigin) -> tuple[OrthoCamera, np.ndarray, np.ndarray]:
         cam, nodes, plat, plon = _coarse_grid(size_px, mpp, lat, lon, origin)
         cgx, cgy = latlon_to_global_px(plat, plon, self.zoom)
-        gx, gy = _upsample(cgx, size_px, nodes), _upsample(cgy, size_px, nodes)
-        xs, ys = self._tile_range(gx, gy)
-        missing = self._missing(xs, ys)
-        if missing and missing_fill is None:
-            raise MapCoverageError(f"{len(missing)} tile(s) missing at zoom {self.zoom} for a {size_px} px patch "
-                                   f"at ({lat:.6f}, {lon:.6f}), e.g. {missing[:4]} in {self.path}")
-        mosaic = np.empty((len(ys) * TILE_SIZE, len(xs) * TILE_SIZE, 3), np.uint8)
-        for j, y in enumerate(ys):
-            for i, x in enumerate(xs):
-                t = self.tile(x, y)
-                mosaic[j * TILE_SIZE:(j + 1) * TILE_SIZE, i * TILE_SIZE:(i + 1) * TILE_SIZE] = (
-                    missing_fill if t is None else t)
-        scale = mpp / mercator_mpp(lat, self.zoom, 1)
-        if scale > 1.2:  # low-pass before decimating
-            mosaic = cv2.GaussianBlur(mosaic, (0, 0), sigmaX=0.5 * math.sqrt(scale ** 2 - 1))
-        map_x = (gx - xs.start * TILE_SIZE - 0.5).astype(np.float32)
-        map_y = (gy - ys.start * TILE_SIZE - 0.5).astype(np.float32)
-        return cv2.remap(mosaic, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE), cam
+        return cam, _upsample(cgx, size_px, nodes), _upsample(cgy, size_px, nodes)
 
 
 class XyzSource(_CoarseGridPatches, TileSource):
@@ -262,14 +245,11 @@ class GeoTiffSource:
                 bands = self.ds.read(self.bands, window=win)
                 mask = self.ds.read_masks(1, window=win)
             img = self._to_rgb8(bands)
-        # source pixels per patch pixel along each patch axis: low-pass before decimating
+        # source pixels per patch pixel along each patch axis (the larger one sets the low-pass)
         sx = math.hypot(float(np.diff(ccol, axis=1).mean()), float(np.diff(crow, axis=1).mean())) / np.diff(nodes)[0]
         sy = math.hypot(float(np.diff(ccol, axis=0).mean()), float(np.diff(crow, axis=0).mean())) / np.diff(nodes)[0]
-        if max(sx, sy) > 1.2:
-            img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.5 * math.sqrt(max(sx * sx - 1, 1e-6)),
-                                   sigmaY=0.5 * math.sqrt(max(sy * sy - 1, 1e-6)))
         map_x, map_y = (col - c0).astype(np.float32), (row - r0).astype(np.float32)
-        out = cv2.remap(img, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        out = resample_rgb(np.ascontiguousarray(img), map_x, map_y, max(sx, sy))
         valid = cv2.remap(mask, map_x, map_y, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         invalid = float(np.mean(valid == 0))
         if invalid > self.max_invalid:

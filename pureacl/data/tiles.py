@@ -112,6 +112,14 @@ class TileSource:
         return not self._missing(*self._tile_range(gx, gy))
 
     # patches ----------------------------------------------------------------------------------
+    def _patch_pixels(self, size_px: int, mpp: float, lat: float, lon: float,
+                      origin: GeoOrigin) -> tuple[OrthoCamera, np.ndarray, np.ndarray]:
+        """Camera of the patch and the global Mercator pixel (x [S, S], y [S, S]) of every patch pixel
+        centre, mapped exactly (ENU -> geodetic -> Mercator); subclasses may map it faster."""
+        cam, plat, plon = _patch_grid(size_px, mpp, lat, lon, origin)
+        gx, gy = latlon_to_global_px(plat, plon, self.zoom)
+        return cam, gx, gy
+
     def patch(self, lat: float, lon: float, size_px: int, mpp: float,
               origin: GeoOrigin | None = None, missing_fill: int | None = None) -> tuple[np.ndarray, OrthoCamera]:
         """A north-up patch centred on (lat, lon).
@@ -127,8 +135,7 @@ class TileSource:
             MapCoverageError: when tiles under the patch are missing.
         """
         origin = origin or GeoOrigin(lat, lon)
-        cam, plat, plon = _patch_grid(size_px, mpp, lat, lon, origin)
-        gx, gy = latlon_to_global_px(plat, plon, self.zoom)
+        cam, gx, gy = self._patch_pixels(size_px, mpp, lat, lon, origin)
         xs, ys = self._tile_range(gx, gy)
         missing = self._missing(xs, ys)
         if missing and missing_fill is None:
