@@ -142,8 +142,9 @@ def test_same_seed_same_world_other_seed_other_objects(synth):
         autumn[green].mean(0)[1] / autumn[green].mean(0)[0] + 0.05
 
 
-def test_held_out_place_only_in_test2():
-    conf = load_config(DEFAULT_CONF, "sim_photo")
+@pytest.mark.parametrize("name", ["sim_photo", "sim_photo_surround"])
+def test_held_out_place_only_in_test2(name):
+    conf = load_config(DEFAULT_CONF, name)
     check_photo_conf(conf)
     held = conf["photo"]["test_places"]
     assert held == ["deepforest-pdok-gorinchem"]
