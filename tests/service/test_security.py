@@ -24,6 +24,7 @@ from .conftest import free_port
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="the openssl CLI makes the test certificates")
 KEYS = {v: P.Keys("pureacl/v1", v) for v in ("car1", "car2")}
+SECURE = Path(__file__).resolve().parents[2] / "docs" / "secure"  # the shipped worked configuration
 
 
 def _openssl(*args: str, cwd: Path) -> None:
@@ -37,15 +38,17 @@ def _ca(d: Path, name: str) -> None:
 
 @pytest.fixture(scope="module")
 def certs(tmp_path_factory) -> Path:
-    """ca.pem (private CA), srv.key/srv.pem (for 127.0.0.1, signed by it) and other.pem (an unknown CA)."""
+    """ca.pem (private CA), service.key/service.pem (for 127.0.0.1, signed by it), other.pem (an unknown
+    CA) and the shipped users.txt, all in one folder (the CERTS/ of docs/secure/)."""
     d = tmp_path_factory.mktemp("certs")
     _ca(d, "ca")
     _ca(d, "other")
-    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", "srv.key",
-             "-out", "srv.csr", "-subj", "/CN=localhost", cwd=d)
+    _openssl("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+             "service.key", "-out", "service.csr", "-subj", "/CN=localhost", cwd=d)
     (d / "san.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
-    _openssl("x509", "-req", "-in", "srv.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days", "2",
-             "-out", "srv.pem", "-extfile", "san.ext", cwd=d)
+    _openssl("x509", "-req", "-in", "service.csr", "-CA", "ca.pem", "-CAkey", "ca.key", "-CAcreateserial", "-days",
+             "2", "-out", "service.pem", "-extfile", "san.ext", cwd=d)
+    shutil.copy(SECURE / "users.txt", d / "users.txt")
     return d
 
 
@@ -66,24 +69,6 @@ def _service_conf(make_conf, drive, zenoh_file: str, vehicles=("car1",)) -> dict
     conf["zenoh"] = {"mode": "peer", "connect": [], "listen": [], "config_file": zenoh_file,
                      "multicast_scouting": False}
     return conf
-
-
-def test_tls_with_a_private_ca(tmp_path, certs, drive1, make_conf, running):
-    port = free_port()
-    tls = {"root_ca_certificate": str(certs / "ca.pem"), "listen_private_key": str(certs / "srv.key"),
-           "listen_certificate": str(certs / "srv.pem")}
-    f = _write(tmp_path / "svc.json5", {"listen": {"endpoints": [f"tls/127.0.0.1:{port}"]},
-                                        "transport": {"link": {"tls": tls}}})
-    running(_service_conf(make_conf, drive1, f))
-    with _client(f"tls/127.0.0.1:{port}", transport={"link": {"tls": {"root_ca_certificate":
-                                                                       str(certs / "ca.pem")}}}) as s:
-        st = query_json(s, KEYS["car1"].status, "status", timeout=10.0)
-        assert st is not None and st["health"] == "ok"
-    with pytest.raises(zenoh.ZError):  # plain TCP to the TLS port
-        _client(f"tcp/127.0.0.1:{port}", timeout_ms=1000)
-    with pytest.raises(zenoh.ZError):  # a CA the service's certificate is not signed by
-        _client(f"tls/127.0.0.1:{port}", timeout_ms=1000,
-                transport={"link": {"tls": {"root_ca_certificate": str(certs / "other.pem")}}})
 
 
 def test_plain_listen_never_replaces_the_files_tls_endpoint(tmp_path, certs):
@@ -126,64 +111,62 @@ def test_defaults_listen_on_loopback_and_exposure_is_warned(tmp_path, caplog, dr
     assert f"tcp/0.0.0.0:{port}" in text and "SECURITY" in text and "WITHOUT AUTHENTICATION" in text
 
 
-def _acl(vehicles: list[str]) -> dict:
-    """Each vehicle's user may publish its own inputs and read its own outputs; the monitor may query."""
-    rules, policies = [], []
-    for v in vehicles:
-        base = f"pureacl/v1/{v}"
-        rules += [
-            {"id": f"{v}-in", "permission": "allow", "flows": ["ingress"], "messages": ["put"],
-             "key_exprs": [f"{base}/gps", f"{base}/odom", f"{base}/camera/*/image"]},
-            {"id": f"{v}-sub", "permission": "allow", "flows": ["ingress"], "messages": ["declare_subscriber"],
-             "key_exprs": [f"{base}/pose/**", f"{base}/errors"]},
-            {"id": f"{v}-out", "permission": "allow", "flows": ["egress"], "messages": ["put", "declare_subscriber"],
-             "key_exprs": [f"{base}/**"]},
-        ]
-        policies.append({"rules": [f"{v}-in", f"{v}-sub", f"{v}-out"], "subjects": [v]})
-    rules.append({"id": "monitor", "permission": "allow", "flows": ["ingress", "egress"],
-                  "messages": ["query", "reply", "declare_queryable", "declare_subscriber", "put"],
-                  "key_exprs": ["pureacl/v1/**"]})
-    policies.append({"rules": ["monitor"], "subjects": ["monitor"]})
-    subjects = [{"id": u, "usernames": [u]} for u in (*vehicles, "monitor")]
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
-            "policies": policies}
+def _shipped(name: str, certs: Path, port: int, out: Path, **replace: str) -> Path:
+    """A docs/secure/ file with its placeholders filled in: CERTS/, the endpoints (loopback, this port)."""
+    text = (SECURE / name).read_text().replace("CERTS/", f"{certs}/")
+    text = text.replace("tls/0.0.0.0:7447", f"tls/127.0.0.1:{port}").replace("tls/service.example:7447",
+                                                                            f"tls/127.0.0.1:{port}")
+    for a, b in replace.items():
+        assert a in text, f"{a!r} not in {name}"
+        text = text.replace(a, b)
+    out.write_text(text)
+    return out
 
 
-def test_usrpwd_and_a_per_vehicle_acl(tmp_path, drive1, make_conf, running, wait_until):
+def _open(path: Path, timeout_ms: int = 5000) -> zenoh.Session:
+    conf = zenoh.Config.from_file(str(path))
+    conf.insert_json5("connect/timeout_ms", str(timeout_ms))
+    return zenoh.open(conf)
+
+
+def test_the_shipped_secure_configuration(tmp_path, certs, drive1, make_conf, running, wait_until):
+    """docs/secure/ as shipped (TLS with a private CA, usrpwd, per-vehicle ACL): the right clients get in and
+    see only what they may; wrong passwords, no credentials, plain TCP, an unknown CA, another vehicle's keys
+    and forged poses are kept out."""
     port = free_port()
-    users = tmp_path / "users.txt"
-    users.write_text("car1:pw-car1\ncar2:pw-car2\nmonitor:pw-mon\n")
-    f = _write(tmp_path / "svc.json5", {
-        "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
-        "transport": {"auth": {"usrpwd": {"user": "svc", "password": "pw-svc", "dictionary_file": str(users)}}},
-        "access_control": _acl(["car1", "car2"])})
-    running(_service_conf(make_conf, drive1, f, vehicles=("car1", "car2")))
-    ep = f"tcp/127.0.0.1:{port}"
-
-    def login(user: str, pw: str, timeout_ms: int = 5000) -> zenoh.Session:
-        return _client(ep, timeout_ms, transport={"auth": {"usrpwd": {"user": user, "password": pw}}})
-
-    with pytest.raises(zenoh.ZError):
-        login("car1", "wrong", 1000)
-    with pytest.raises(zenoh.ZError):
-        _client(ep, 1000)  # no credentials
-    with login("monitor", "pw-mon") as mon, login("car1", "pw-car1") as car1:
-        forged, got_forged = [], threading.Event()
-        sub = mon.declare_subscriber(KEYS["car1"].pose_fused, lambda s: (forged.append(s), got_forged.set()))
+    svc = _shipped("service.json5", certs, port, tmp_path / "service.json5")
+    running(_service_conf(make_conf, drive1, str(svc), vehicles=("car1", "car2")))
+    car1 = _shipped("vehicle_car1.json5", certs, port, tmp_path / "car1.json5")
+    mon = _shipped("monitor.json5", certs, port, tmp_path / "monitor.json5")
+    bad = {"wrong password": _shipped("vehicle_car1.json5", certs, port, tmp_path / "b1.json5",
+                                      **{"CHANGE-ME-car1": "guess"}),
+           "no credentials": _shipped("vehicle_car1.json5", certs, port, tmp_path / "b2.json5",
+                                      **{'auth: { usrpwd: { user: "car1", password: "CHANGE-ME-car1" } },': ""}),
+           "plain TCP": _shipped("vehicle_car1.json5", certs, port, tmp_path / "b3.json5",
+                                 **{f"tls/127.0.0.1:{port}": f"tcp/127.0.0.1:{port}"}),
+           "unknown CA": _shipped("vehicle_car1.json5", certs, port, tmp_path / "b4.json5",
+                                  **{"ca.pem": "other.pem"})}
+    for what, path in bad.items():
+        with pytest.raises(zenoh.ZError):
+            _open(path, 1000)
+            pytest.fail(f"{what} got a session")
+    with _open(mon) as monitor, _open(car1) as vehicle:
+        forged = threading.Event()
+        sub = monitor.declare_subscriber(KEYS["car1"].pose_fused, lambda s: forged.set())
 
         def counters(v: str) -> dict:
-            st = query_json(mon, KEYS[v].status, "status", timeout=5.0)
+            st = query_json(monitor, KEYS[v].status, "status", timeout=5.0)
             return st["vehicles"][v]["counters"] if st else {}
 
-        assert wait_until(lambda: bool(query_json(mon, KEYS["car1"].status, "status", timeout=2.0)), 20), \
-            "the monitor's status query needs egress declare_queryable"
-        own = car1.declare_publisher(KEYS["car1"].gps)
+        assert wait_until(lambda: bool(query_json(monitor, KEYS["car1"].status, "status", timeout=2.0)), 20), \
+            "the monitor's status query (needs egress declare_queryable)"
+        own = vehicle.declare_publisher(KEYS["car1"].gps)
         assert wait_until(lambda: own.matching_status.matching, 20), "the service's exact subscription reaches car1"
-        car1.put(KEYS["car2"].gps, P.encode_gps(1.0, 48.1, 11.5, 0.0, np.eye(2)))  # another vehicle's key
-        car1.put(KEYS["car1"].pose_fused, P.pack({"type": "pose_fused", "stamp": 1.0}))  # a forged pose
+        vehicle.put(KEYS["car2"].gps, P.encode_gps(1.0, 48.1, 11.5, 0.0, np.eye(2)))  # another vehicle's key
+        vehicle.put(KEYS["car1"].pose_fused, P.pack({"type": "pose_fused", "stamp": 1.0}))  # a forged pose
         own.put(P.encode_gps(1.0, 48.1, 11.5, 0.0, np.eye(2)))
         assert wait_until(lambda: counters("car1").get("gps") == 1, 20)
         assert counters("car2").get("gps", 0) == 0, "car1 published as car2"
-        assert not got_forged.is_set(), "a forged pose reached a subscriber"
+        assert not forged.is_set(), "a forged pose reached a subscriber"
         own.undeclare()
         sub.undeclare()
