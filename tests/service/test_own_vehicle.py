@@ -109,3 +109,18 @@ def test_no_origin_and_no_geotiff_is_a_clear_error(tmp_path):
     with pytest.raises(ConfigError, match="origin"):
         load_vehicle_setup(conf["vehicles"]["car1"], conf)
 
+
+
+def test_the_readme_calibration_example_loads(tmp_path):
+    """README "Your own vehicle": its car.yaml is a valid calibration (a forward camera 1.65 m up)."""
+    import re
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    block = re.search(r"`car.yaml`:\n\n```yaml\n(.*?)```", readme, re.S)
+    assert block is not None, "README lost its car.yaml example"
+    (tmp_path / "car.yaml").write_text(block.group(1))
+    conf = load_service_config(vehicles={"car1": {"calibration": str(tmp_path / "car.yaml")}})
+    setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
+    assert setup.rig.size["front"] == (1242, 375)
+    np.testing.assert_allclose(setup.rig.T_cam2body["front"], camera_extrinsics(0.0, 1.65).matrix().double(),
+                               atol=1e-9)
