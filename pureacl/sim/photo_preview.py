@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from ..data.ford import FordCrossView  # noqa: E402
 from ..data.kitti import KittiCrossView, read_split  # noqa: E402
 from .photo import PLACES  # noqa: E402
 
@@ -79,12 +80,61 @@ def make_photo_figure(root: str | Path, out: str | Path) -> Path:
     return out
 
 
+def make_photo_surround_figure(root: str | Path, out: str | Path, per_split: int = 1) -> Path:
+    """The same for a Ford-layout (4-camera) dataset: the four views of a frame beside its patch."""
+    root = Path(root)
+    conf = yaml.safe_load((root / "sim_config.yaml").read_text())
+    places = conf["photo"]["places"]
+    splits = yaml.safe_load((root / "splits.yaml").read_text())
+    drives = [(d, s) for s in ("train", "test2") for d in splits.get(s, [])]
+    chosen, seen = [], set()
+    for drive, split in drives:
+        town = json.loads((root / "logs" / drive / "meta.json").read_text())["town"]
+        if town not in seen and (split == "test2" or len(chosen) < per_split):
+            seen.add(town)
+            chosen.append((drive, town))
+    fig, axes = plt.subplots(len(chosen), 5, figsize=(12, 2.3 * len(chosen)),
+                             gridspec_kw={"width_ratios": [1.5, 1.5, 1.5, 1.5, 1.0]})
+    axes = np.atleast_2d(axes)
+    credits = []
+    for row, (drive, town) in enumerate(chosen):
+        ds = FordCrossView(root, [drive], {"seed": 0})
+        s = ds[len(ds) // 2]
+        spec = PLACES[places[town]]
+        for k, name in enumerate(s["camera_names"]):
+            axes[row, k].imshow(s["images"][k].permute(1, 2, 0).numpy())
+            axes[row, k].set_title(f"{spec.place}: {name}" if k == 0 else name, fontsize=8, loc="left")
+            axes[row, k].axis("off")
+        credits.append(f"imagery: {spec.credit}")
+        uv = s["sat_camera"].world2image(s["T_gt"].t[None].double()).numpy()[0]
+        yaw = float(s["T_gt"].yaw)
+        ax = axes[row, 4]
+        ax.imshow(s["sat_image"].permute(1, 2, 0).numpy())
+        ax.plot(uv[0], uv[1], "o", ms=4, color="yellow")
+        ax.arrow(uv[0], uv[1], 18 * np.cos(yaw), -18 * np.sin(yaw), color="yellow", width=1.5)
+        ax.set_title("satellite patch, 82 m", fontsize=8)
+        ax.axis("off")
+    fig.suptitle("pureacl sim --config sim_photo_surround: the 4-camera rig on real orthophotos", fontsize=9)
+    fig.tight_layout(rect=(0, 0.03, 1, 1), h_pad=2.0)
+    for row, text in enumerate(credits):
+        box = axes[row, 0].get_position()
+        fig.text(box.x0, box.y0 - 0.01, text, fontsize=6, va="top")
+    fig.text(0.01, 0.005, "Derived from the imagery credited under each row; shared under the licence of that "
+             "imagery (CC BY 4.0 / public domain; CC BY-SA 4.0 for SpaceNet rows).", fontsize=6)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("root")
     p.add_argument("out")
+    p.add_argument("--surround", action="store_true", help="a Ford-layout (4-camera) dataset")
     a = p.parse_args(argv)
-    print(make_photo_figure(a.root, a.out))
+    print(make_photo_surround_figure(a.root, a.out) if a.surround else make_photo_figure(a.root, a.out))
     return 0
 
 
