@@ -70,10 +70,12 @@ class PureACL(nn.Module):
                  "contrast_weight": 0.0, "contrast_poses": 8, "contrast_min_m": 1.0, "contrast_max_m": 5.0,
                  "contrast_yaw_deg": 10.0},
         "cov_scale": 1.0,
-        # the calibrated uncertainty (pureacl eval --study calibrate): cov_map = cov_scale * Sigma_LM
-        # + basin_weight * Sigma_basin, and quality.inlier_prob = sigmoid(coef . features + bias)
-        # over INLIER_FEATURES (an empty coef: no inlier model)
-        "uncertainty": {"basin_weight": 0.0, "inlier_coef": [], "inlier_bias": 0.0},
+        # the calibrated uncertainty (pureacl eval --study calibrate): quality.inlier_prob p =
+        # sigmoid(inlier_coef . features + inlier_bias) over INLIER_FEATURES (an empty coef: no
+        # inlier model, p = 1) and cov_map = cov_scale * Sigma_LM + basin_weight * Sigma_basin
+        # + outlier_weight * (1 - p) * diag(outlier_cov)
+        "uncertainty": {"basin_weight": 0.0, "outlier_weight": 0.0, "outlier_cov": [1.0, 1.0, 0.01],
+                        "inlier_coef": [], "inlier_bias": 0.0},
         # the input the model was trained at, recorded by the first training forward pass:
         # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
         # them), sat_size (px) and sat_mpp (m/px) of the satellite patch (see native_patch)
@@ -224,22 +226,28 @@ class PureACL(nn.Module):
 
     def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor]
                    ) -> torch.Tensor:
-        """``cov_map [B, 3, 3]`` = cov_scale Sigma_LM (+ basin_weight Sigma_basin); adds the quality
-        features (:data:`INLIER_FEATURES` inputs) and ``inlier_prob`` where the inlier model is fitted."""
+        """``cov_map [B, 3, 3]`` of the uncertainty model (``conf.uncertainty``); adds the quality
+        features of :data:`INLIER_FEATURES` and, where an inlier model is fitted, ``inlier_prob``."""
         u = self.conf["uncertainty"]
         cov = cov_lm * self.cov_scale
-        if basin is not None:
-            quality["basin_margin"] = basin.margin
-            quality["basin_sigma_m"] = basin.cov[:, 0, 0].add(basin.cov[:, 1, 1]).clamp(min=0).sqrt()
-            quality["basin_cov"] = basin.cov.to(cov)  # [B, 3, 3], for the calibration
-            if u["basin_weight"] > 0:
-                cov = torch.where(torch.isfinite(cov), cov + u["basin_weight"] * basin.cov.to(cov), cov)
         quality["lm_sigma_m"] = cov_lm[:, 0, 0].add(cov_lm[:, 1, 1]).clamp(min=0).sqrt()
-        quality["lm_cov"] = cov  # [B, 3, 3] cov_scale * Sigma_LM
-        if u["inlier_coef"] and basin is not None:
+        quality["lm_cov"] = cov  # [B, 3, 3] cov_scale * Sigma_LM, for the calibration
+        if basin is None:
+            return cov
+        quality["basin_margin"] = basin.margin
+        quality["basin_sigma_m"] = basin.cov[:, 0, 0].add(basin.cov[:, 1, 1]).clamp(min=0).sqrt()
+        quality["basin_cov"] = basin.cov.to(cov)  # [B, 3, 3]
+        finite = torch.isfinite(cov).flatten(1).all(1)[:, None, None]
+        if u["basin_weight"] > 0:
+            cov = torch.where(finite, cov + u["basin_weight"] * basin.cov.to(cov), cov)
+        if u["inlier_coef"]:
             x = inlier_features(quality)
             coef = torch.as_tensor(u["inlier_coef"], dtype=x.dtype, device=x.device)
-            quality["inlier_prob"] = torch.sigmoid(x @ coef + u["inlier_bias"])
+            p = torch.sigmoid(x @ coef + u["inlier_bias"])
+            quality["inlier_prob"] = p
+            if u["outlier_weight"] > 0:
+                out = torch.diag(torch.as_tensor(u["outlier_cov"], dtype=cov.dtype, device=cov.device))
+                cov = torch.where(finite, cov + u["outlier_weight"] * (1 - p.to(cov))[:, None, None] * out, cov)
         return cov
 
     # ------------------------------------------------------------------------------------

@@ -101,27 +101,57 @@ def plot_calibration(nees_test: np.ndarray, nees_raw: np.ndarray | None = None, 
 # ---------------------------------------------------------------------------------------------
 # the uncertainty model: covariance from the LM and the basin landscape, and an inlier probability
 
-BASIN_WEIGHTS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
+BASIN_WEIGHTS = (0.0, 0.1, 0.25, 0.5, 1.0, 2.0, 4.0)
+OUTLIER_WEIGHTS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 
 
 def fit_covariance_mix(errors: torch.Tensor, cov_lm: torch.Tensor, cov_basin: torch.Tensor,
-                       target_mean: float = DOF) -> tuple[float, float, dict]:
-    """``Σ = k (Σ_LM + b Σ_basin)``: for each ``b`` of :data:`BASIN_WEIGHTS`, ``k`` puts 95 % of the
-    errors inside the ellipse (:func:`fit_scale`); the ``b`` whose mean NEES (gross failures
-    included, capped at 1000 per frame) is nearest ``target_mean`` wins.
+                       cov_outlier: torch.Tensor | None = None, target_mean: float = DOF,
+                       target_inside: float = 0.95) -> tuple[float, float, float, dict]:
+    """``Σ = k (Σ_LM + b Σ_basin + c Σ_out)`` honest in both senses at once.
 
+    Over a grid of ``b`` (:data:`BASIN_WEIGHTS`) and ``c`` (:data:`OUTLIER_WEIGHTS`; only 0
+    without ``cov_outlier``), and for each pair over ``k`` on a log grid around the 95 %-quantile
+    fit (:func:`fit_scale`), the triple that minimises
+    ``log(mean NEES / 3)^2 + ((inside_95 - 0.95) / 0.02)^2`` wins (NEES capped at 1000 per frame, so
+    gross failures count but cannot dominate; ties: the smaller weights).
+
+    Args:
+        errors: [F, 3]; cov_lm, cov_basin, cov_outlier: [F, 3, 3] (the last one e.g. the outlier
+            covariance times the frame's outlier probability).
     Returns:
-        ``(k, b, {b: {"k", "mean_nees", "inside_95"}})``.
+        ``(k, b, c, {"b,c": {"k", "mean_nees", "inside_95"}})`` (the table holds each pair's best k).
     """
-    table = {}
+    table, best, best_key = {}, None, None
+    outs = OUTLIER_WEIGHTS if cov_outlier is not None else (0.0,)
     for b in BASIN_WEIGHTS:
-        cov = cov_lm.double() + b * cov_basin.double()
-        v = nees(errors, cov)
-        k = fit_scale(v)
-        w = np.minimum(v / k, 1e3)
-        table[b] = {"k": k, "mean_nees": float(w.mean()), "inside_95": float((w <= CHI2_95).mean())}
-    best = min(table, key=lambda b: abs(np.log(table[b]["mean_nees"] / target_mean)))
-    return table[best]["k"], best, table
+        for c in outs:
+            cov = cov_lm.double() + b * cov_basin.double()
+            if c:
+                cov = cov + c * cov_outlier.double()
+            v = nees(errors, cov)
+            k0 = fit_scale(v, target_inside)
+            row = None
+            for k in k0 * np.exp(np.linspace(np.log(1 / 30), np.log(30), 121)):
+                w = np.minimum(v / k, 1e3)
+                mean, inside = float(w.mean()), float((w <= CHI2_95).mean())
+                score = np.log(mean / target_mean) ** 2 + ((inside - target_inside) / 0.02) ** 2
+                if row is None or score < row["score"] - 1e-9:
+                    row = {"k": float(k), "mean_nees": mean, "inside_95": inside, "score": float(score)}
+            table[f"{b},{c}"] = row
+            if best is None or row["score"] < best - 1e-6:
+                best, best_key = row["score"], (b, c)
+    b, c = best_key
+    return table[f"{b},{c}"]["k"], b, c, table
+
+
+def outlier_covariance(errors: torch.Tensor, floor: tuple[float, float, float] = (1.0, 1.0, 0.035**2)
+                       ) -> np.ndarray:
+    """[3] mean squared (x, y, yaw) error of the outlier frames' errors ``[F_out, 3]``, at least
+    ``floor`` (1 m, 1 m, 2 deg), and the floor alone when there are none."""
+    e = np.asarray(errors, np.float64).reshape(-1, 3)
+    ms = (e**2).mean(0) if len(e) else np.zeros(3)
+    return np.maximum(ms, np.asarray(floor))
 
 
 def fit_logistic(X: np.ndarray, y: np.ndarray, l2: float = 1e-2, iterations: int = 50) -> tuple[np.ndarray, float]:

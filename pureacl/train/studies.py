@@ -32,6 +32,7 @@ from .calibration import (
     fit_scale,
     map_errors,
     nees,
+    outlier_covariance,
     plot_calibration,
     reliability,
 )
@@ -258,18 +259,25 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         model.cov_scale.fill_(current * k)
         out.update({"fitted_factor": k, "cov_scale": current * k, "val": calibration_report(nees_val / k)})
     else:
-        k, b, table = fit_covariance_mix(e_val, torch.as_tensor(val.quality["lm_cov"]),
-                                         torch.as_tensor(val.quality["basin_cov"]))
         X = inlier_features({n: torch.as_tensor(v) for n, v in val.quality.items()}).numpy()
-        inlier = e_val[:, :2].norm(dim=-1).numpy() <= INLIER_RADIUS_M
+        err_val = e_val[:, :2].norm(dim=-1).numpy()
+        inlier = err_val <= INLIER_RADIUS_M
         coef, bias = fit_logistic(X, inlier)
+        p = 1 / (1 + np.exp(-np.clip(X @ coef + bias, -30, 30)))
+        out_cov = outlier_covariance(e_val[~torch.as_tensor(inlier)])
+        cov_out = torch.as_tensor((1 - p)[:, None, None] * np.diag(out_cov)[None])
+        k, b, c, table = fit_covariance_mix(e_val, torch.as_tensor(val.quality["lm_cov"]),
+                                            torch.as_tensor(val.quality["basin_cov"]), cov_out)
         model.cov_scale.fill_(current * k)
-        model.conf["uncertainty"] = {"basin_weight": float(k * b), "inlier_coef": [float(c) for c in coef],
-                                     "inlier_bias": float(bias)}
+        model.conf["uncertainty"] = {"basin_weight": float(k * b), "outlier_weight": float(k * c),
+                                     "outlier_cov": [float(v) for v in out_cov],
+                                     "inlier_coef": [float(v) for v in coef], "inlier_bias": float(bias)}
         out.update({"fitted_factor": k, "cov_scale": current * k, "basin_weight": float(k * b),
-                    "basin_weight_table": {str(w): r for w, r in table.items()},
-                    "inlier_model": {"features": list(INLIER_FEATURES), "coef": [float(c) for c in coef],
-                                     "bias": float(bias), "val_inliers": float(inlier.mean())}})
+                    "outlier_weight": float(k * c), "outlier_cov": [float(v) for v in out_cov],
+                    "mix_table": table,
+                    "inlier_model": {"features": list(INLIER_FEATURES), "coef": [float(v) for v in coef],
+                                     "bias": float(bias), "val_inliers": float(inlier.mean()),
+                                     "val_auroc_error_gt_1m": auroc(1 - p, ~inlier)}})
     test = run_model(model, test_ds, int(conf["batch_size"]), conf["progress"], "calibration (test)")
     e_test = map_errors(test.T_est, test.T_gt)
     nees_test = nees(e_test, test.cov_map)

@@ -49,10 +49,10 @@ def test_fit_covariance_mix_picks_the_basin_weight_that_covers_failures():
     basin_sd = np.where(fail, 3.0, 0.05)
     cov_basin = torch.diag_embed(torch.tensor(np.stack([basin_sd**2] * 3, 1)))
     e = rng.normal(0, 0.2, (F, 3)) + np.where(fail[:, None], rng.normal(0, 3.0, (F, 3)), 0.0)
-    k, b, table = fit_covariance_mix(torch.tensor(e), cov_lm, cov_basin)
+    k, b, c, table = fit_covariance_mix(torch.tensor(e), cov_lm, cov_basin)
     # the LM alone can only cover the failures by inflating every fix ~100-fold (and then the good
     # ones are far too wide: mean NEES ~1); the basin's spread covers them where they happen
-    assert b >= 0.5 and table[0.0]["k"] > 20 * k and table[0.0]["mean_nees"] < 1.5
+    assert b >= 0.5 and c == 0.0 and table["0.0,0.0"]["k"] > 20 * k and table["0.0,0.0"]["mean_nees"] < 1.5
     v = nees(torch.tensor(e), k * (cov_lm + b * cov_basin))
     assert 0.93 <= (v <= CHI2_95).mean() <= 0.97 and 2.0 <= v.mean() <= 4.5
 
@@ -82,3 +82,23 @@ def test_reliability_deciles_rise_with_sigma():
     assert len(rows) == 10 and sum(r["frames"] for r in rows) == 5000
     rms = [r["error_rms_m"] for r in rows]
     assert all(a < b for a, b in zip(rms, rms[1:]))
+
+
+def test_fit_covariance_mix_uses_the_outlier_probability():
+    from pureacl.train.calibration import CHI2_95, fit_covariance_mix, outlier_covariance
+
+    rng = np.random.default_rng(3)
+    F = 4000
+    cov_lm = torch.diag_embed(torch.full((F, 3), 0.04, dtype=torch.float64))
+    fail = rng.random(F) < 0.2
+    e = rng.normal(0, 0.2, (F, 3)) + np.where(fail[:, None], rng.normal(0, 4.0, (F, 3)), 0.0)
+    p_out = np.where(fail, 0.99, 0.002)  # a sharp outlier detector; the basin says nothing
+    out = outlier_covariance(torch.tensor(e[fail]))
+    assert np.allclose(out, (e[fail] ** 2).mean(0), rtol=1e-9) and out.min() >= 0.035**2
+    cov_out = torch.tensor(p_out[:, None, None] * np.diag(out)[None])
+    flat = torch.diag_embed(torch.full((F, 3), 0.01, dtype=torch.float64))
+    k, b, c, _ = fit_covariance_mix(torch.tensor(e), cov_lm, flat, cov_out)
+    assert c > 0
+    v = nees(torch.tensor(e), k * (cov_lm + b * flat + c * cov_out))
+    assert 0.93 <= (v <= CHI2_95).mean() <= 0.97 and 2.5 <= np.minimum(v, 1e3).mean() <= 3.5
+    np.testing.assert_allclose(outlier_covariance(torch.zeros(0, 3)), [1.0, 1.0, 0.035**2])

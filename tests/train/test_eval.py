@@ -96,6 +96,7 @@ def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_
     u = model.conf["uncertainty"]
     assert model.conf["optimizer"]["basin"]["enabled"] is True  # saved with the search it was fitted with
     assert u["basin_weight"] == pytest.approx(res["basin_weight"]) and len(u["inlier_coef"]) == 6
+    assert u["outlier_weight"] == pytest.approx(res["outlier_weight"]) and len(u["outlier_cov"]) == 3
     assert set(res["inlier_model"]["features"]) >= {"log_cost", "log_basin_margin"}
     assert len(res["reliability"]) >= 1 and "mean_nees_capped" in res["test"]
     assert (tmp_path / "cal_b_reliability.png").stat().st_size > 1000
