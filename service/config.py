@@ -46,7 +46,10 @@ default_conf: dict[str, Any] = {
     },
     "localizer": {
         "kind": "model",  # model (PureACL) | oracle (drive ground truth + noise: plumbing tests and benchmarks only)
-        "checkpoint": None, "device": "cpu", "threads": None,
+        # torch intra-op threads for PureACL (null: torch's default, one per core). Give it only the cores
+        # nothing else needs: with more threads than free cores (zenoh's receive threads, image decoding,
+        # fusion, other jobs) OpenMP's barriers stall and a frame takes several times longer
+        "checkpoint": None, "device": "cpu", "threads": 1,
         "sat_size": None, "sat_mpp": None,  # satellite patch (px, m/px); None: the checkpoint's training patch
         "every_n": 1,  # localize every n-th camera set; the others are fused from odometry and GPS
         # before fusion's start-up, run PureACL from the provisional pose (GPS + odometry) when its standard

@@ -20,7 +20,7 @@ localizer:
   kind: model                # model | oracle (ground truth + noise from the calibration drive: tests only)
   checkpoint: null           # null: the shipped weights (pureacl/weights)
   device: cpu
-  threads: null
+  threads: 1                 # torch threads: only cores nothing else needs (docs/BENCHMARKS.md "Service path")
   sat_size: null             # satellite patch side (px) cut around the predicted pose
   sat_mpp: null              # its resolution (m/px); null: the checkpoint's training patch
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
