@@ -7,7 +7,7 @@
 # out) plus the procedural towns (`pureacl sim --config sim_default --out data/sim_front write.masks=true`).
 data:
   layout: kitti
-  root: data/photo_front
+  root: data/photo_front2
   extra_roots: [data/sim_front]
   train_split: train
   val_split: val
