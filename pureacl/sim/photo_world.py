@@ -14,6 +14,7 @@ the largest initial offset, lies wholly inside valid imagery (``photo.patch_half
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
@@ -28,7 +29,7 @@ from .photo import PLACES, PhotoRaster, drivable, read_photo, to_town_grid
 from .raycast import GroundRenderer, RenderOutput
 from .render import Scene, jpeg
 from .roads import Road, RoadNetwork, arclength, polyline_normals, resample
-from .town import ASPHALT, GRASS, Town, _Occupancy, _tree, parked_cars, rect
+from .town import ASPHALT, FACADES, GRASS, Town, _Occupancy, _Painter, _tree, parked_cars, rect
 
 ROADS_DIR = Path(__file__).resolve().parent / "roads_geojson"
 OCC_MPP = 0.5  # occupancy grid of the object placement (town._Occupancy.RES)
@@ -119,7 +120,8 @@ def _network(nodes: np.ndarray, roads: list[Road]) -> RoadNetwork:
     return RoadNetwork(nodes, roads, np.zeros(len(nodes), bool), adjacency=adjacency)
 
 
-def clip_network(net: RoadNetwork, keep: callable, min_len_m: float = 12.0) -> RoadNetwork:
+def clip_network(net: RoadNetwork, keep: Callable[[np.ndarray, Road], np.ndarray], min_len_m: float = 12.0
+                 ) -> RoadNetwork:
     """The sub-network of road points where ``keep(pts [K, 2], road) -> [K] bool`` holds.
 
     Road pieces shorter than ``min_len_m`` are dropped; a kept road end at an original node
@@ -151,8 +153,6 @@ def _road_material(net: RoadNetwork, size_m: float, res: float) -> np.ndarray:
     """[n, n] uint8 coarse material: ASPHALT under every road (its full width), GRASS elsewhere."""
     n = int(round(size_m / res))
     mat = np.full((n, n), GRASS, np.uint8)
-    from .town import _Painter
-
     p = _Painter(mat, size_m, res)
     for road in net.roads:
         p.line(road.pts, road.width, ASPHALT)
@@ -172,7 +172,7 @@ def _along(road: Road, s: np.ndarray, d: float, off: float) -> tuple[np.ndarray,
 
 def furnish(rng: np.random.Generator, net: RoadNetwork, size_m: float, conf: dict
             ) -> tuple[P.Primitives, np.ndarray, list]:
-    """Static occluders along the roads of a photo world.
+    """Static occluders along the roads of a photo world (also sets each road's ``parking`` sides).
 
     Returns:
         static primitives, parking slots ``[K, 3]`` (x, y, yaw) and pedestrian paths.
@@ -220,8 +220,6 @@ def _wall_or_facade(rng, b: P.PrimitiveBuilder, occ: _Occupancy, road: Road, s: 
     depth = rng.uniform(3, 7) if facade else 0.12
     off = side * (kerb + rng.uniform(3.0, 6.0) + depth)
     height = rng.uniform(4, 12) if facade else rng.uniform(0.9, 2.2)
-    from .town import FACADES
-
     colour = FACADES[rng.integers(len(FACADES))] if facade else np.array([0.7, 0.66, 0.6]) * rng.uniform(0.7, 1.1)
     tex = rng.uniform(0, 1000)
     for d in np.arange(a0, a1 - 3, 3.0):
