@@ -132,3 +132,40 @@ def test_run_drift_closed_loop_feeds_fixes_through_the_engine(tmp_path):
     nm = res.stats["nees_mean"]
     assert set(nm) == {"fused_online", "fused_offline", "visual"} and np.isfinite(nm["fused_online"])
     assert res.stats["visual_wrong_accepted"]["fixes"] == len(priors)
+
+
+def test_closed_loop_takes_real_full_size_kitti_frames(drive, tmp_path, shipped_front):
+    """``pureacl drift --visual model`` on a drive whose camera is the real KITTI one (1242x375
+    frames and calibration from ../shared): the frames go in at full size, the model resizes."""
+    import csv
+    import shutil
+
+    from fusion.model_visual import closed_loop_localizer
+    from pureacl.data.kitti import KittiDrive, load_calib, raw_root
+    from pureacl.paths import kitti_sample_dir
+
+    root = kitti_sample_dir()
+    if not (root / "2011_09_26").is_dir():
+        pytest.skip(f"KITTI raw sample not found at {root}")
+    calib = load_calib(root / "2011_09_26")
+    kd = KittiDrive(raw_root(root), "2011_09_26", "2011_09_26_drive_0009_sync")
+    real = copy.copy(drive)
+    real.path = tmp_path / "logs" / drive.path.name
+    shutil.copytree(drive.path, real.path)
+    (tmp_path / "tiles").symlink_to(drive.path.parents[1] / "tiles")
+    T = calib.T_cam2body(1.65)
+    T44 = np.eye(4)
+    T44[:3, :3], T44[:3, 3] = T.R.double().numpy(), T.t.double().numpy()
+    K = calib.K
+    real.meta = {**drive.meta, "cameras": {"names": ["front"], "size": [1242, 375],
+                                           "intrinsics": [[1242, 375, K[0, 0], K[1, 1], K[0, 2], K[1, 2]]],
+                                           "extrinsics": [T44.tolist()]}}
+    with open(real.path / "frames.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frame", "front"])
+        for k in range(FRAMES):
+            w.writerow([k, str(kd.image_path(10 + k))])
+    localize = closed_loop_localizer(real, {"weights": str(shipped_front)})
+    eng = _Predicting(drive, [1.0, 0.5, 0.02])
+    fixes = [localize(eng, k, float(t)) for k, t in enumerate(drive.gt_stamp[:2])]
+    assert all(f is not None and np.isfinite(f["pose"]).all() and np.isfinite(f["cov_map"]).all() for f in fixes)
