@@ -17,7 +17,11 @@ __all__ = ["Backend", "make_isam2_params"]
 def make_isam2_params(conf: dict, factorization: str | None = None) -> gtsam.ISAM2Params:
     """ISAM2Params from the engine's ``isam2`` config."""
     p = gtsam.ISAM2Params()
-    p.setRelinearizeThreshold(conf["relinearize_threshold"])
+    thr = gtsam.ISAM2ThresholdMap()                 # poses at the configured threshold; the sensor-error
+    thr.insert(("x", np.full(3, conf["relinearize_threshold"])))   # states enter (nearly) linearly: never
+    for ch in "cbdefgh":
+        thr.insert((ch, np.full(2, conf["state_relinearize_threshold"])))
+    p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = conf["relinearize_skip"]
     p.setFactorization(factorization or conf["factorization"])
     p.findUnusedFactorSlots = conf["find_unused_factor_slots"]   # reuse slots of marginalised factors
@@ -53,7 +57,8 @@ class Backend:
 
     def update(self, factors: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                stamps: dict[int, float]) -> None:
-        """One incremental update; ``stamps`` maps new frame indices to their stamps."""
+        """One incremental update; ``stamps`` maps new frame indices to their stamps (the frame's
+        sensor-error states in ``values`` share the frame's stamp)."""
         try:
             self._update(self.solver, factors, values, stamps)
         except RuntimeError as err:
@@ -67,8 +72,10 @@ class Backend:
     def _update(self, solver, factors, values, stamps) -> None:
         if self.fixed_lag:
             ts = gtsam.FixedLagSmootherKeyTimestampMap()
-            for i, t in stamps.items():
-                ts.insert((frame_key(i), t))
+            for k in values.keys():
+                i = gtsam.Symbol(k).index()
+                if i in stamps:
+                    ts.insert((k, stamps[i]))
             solver.update(factors, values, ts)
         else:
             solver.update(factors, values)
@@ -81,7 +88,7 @@ class Backend:
         all_values = gtsam.Values()
         for k in lin.keys():
             if not values.exists(k):
-                all_values.insert(k, lin.atPose2(k))
+                all_values.insert(k, lin.atPose2(k) if _is_frame(k) else lin.atPoint2(k))
         all_values.insert(values)
         clean = gtsam.NonlinearFactorGraph()
         for i in range(graph.size()):
@@ -100,7 +107,7 @@ class Backend:
 
     def live_indices(self) -> set[int]:
         """Frame indices that are variables of the solver (fixed lag: not marginalised yet)."""
-        return {gtsam.Symbol(k).index() for k in self.solver.getLinearizationPoint().keys()}
+        return {gtsam.Symbol(k).index() for k in self.solver.getLinearizationPoint().keys() if _is_frame(k)}
 
     def estimate(self, index: int) -> gtsam.Pose2:
         return self.solver.calculateEstimatePose2(frame_key(index))
@@ -111,6 +118,22 @@ class Backend:
 
     def all_estimates(self) -> gtsam.Values:
         return self.solver.calculateEstimate()
+
+    def has(self, key: int) -> bool:
+        """Whether ``key`` (any variable) is in the solver."""
+        return self.solver.getLinearizationPoint().exists(key)
+
+    def estimate_point(self, key: int) -> np.ndarray:
+        """[2] estimate of a Point2 state (sensor error)."""
+        return np.asarray(self.solver.calculateEstimatePoint2(key), float)
+
+    def marginal_key(self, key: int) -> np.ndarray:
+        """Marginal covariance of any variable (its tangent)."""
+        return np.asarray(self.solver.marginalCovariance(key))
+
+
+def _is_frame(key: int) -> bool:
+    return chr(gtsam.Symbol(key).chr()) == "x"
 
 
 def _is_new(factor, factors: gtsam.NonlinearFactorGraph) -> bool:

@@ -49,7 +49,8 @@ default_conf: dict = {
     "keep_trajectory": True,            # fixed lag: keep final estimates of marginalised frames (24 B/frame)
     "max_pending_decisions": 10000,     # decisions() buffer (oldest dropped, counted, if never drained)
     "max_rejected": 100000,             # rejected measurements kept for rejected() / offline re-gating
-    "isam2": {"relinearize_threshold": 0.05, "relinearize_skip": 10, "factorization": "CHOLESKY",
+    "isam2": {"relinearize_threshold": 0.05, "state_relinearize_threshold": 1.0, "relinearize_skip": 1,
+              "factorization": "CHOLESKY",
               "find_unused_factor_slots": True},
     "odometry": {
         "var_scale": 1.0,               # multiplies the readings' own variances
@@ -69,8 +70,18 @@ default_conf: dict = {
         "pose": {"sigma_xy_per_m": 0.02, "sigma_yaw_per_rad": 0.02, "sigma_yaw_per_m": 0.0005,
                  "min_sigma_xy": 0.002, "min_sigma_yaw": 0.0002},
     },
+    # sensor errors as states (GTSAM variables per frame): the odometry's speed-scale error and gyro bias
+    # (Point2 C(k), random walk; the odometry's rel_sigma_v / sigma_w_bias / corr_time white-noise terms are
+    # then left out) and a first-order Gauss-Markov GPS bias per receiver (Point2 per frame, ENU metres)
+    "states": {"odometry": True, "scale_sigma": 0.03, "gyro_bias_sigma": 0.01,   # prior std: fraction, rad/s
+               "scale_rw": 0.001, "gyro_bias_rw": 0.0005,                       # random walk per sqrt(s)
+               "gps_bias": True, "gps_bias_sigma": 2.0, "gps_bias_tau_s": 60.0,  # m, s
+               "gps_receivers": ["default"]},                                   # names for add_gps(receiver=)
     "visual": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
-               "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005},
+               "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005,
+               # PureACL's calibrated inlier probability p (quality.inlier_prob, where the checkpoint
+               # has an inlier model): below min_prob the fix is rejected; weight: covariance / max(p, 0.05)
+               "inlier": {"min_prob": 0.0, "weight": False}},
     "gps": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
             "max_dt": 0.1},
     "startup": {"min_span_m": 15.0, "min_fixes": 5, "pos_sigma": 5.0, "yaw_sigma": 0.3,
@@ -121,6 +132,13 @@ class FusionEngine:
         self._odom: list[F.OdomSample] = []
         self._odom_pose: list[F.PoseOdomSample] = []
         self._between: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}
+        self._Jc: dict[int, np.ndarray | None] = {}   # d(odometry)/d(error state) of each link (velocity form)
+        st = self.conf["states"]
+        slow = {"rel_sigma_v": 0.0, "sigma_w_bias": 0.0} if st["odometry"] else {}   # now states
+        self._oconf = dict(self.conf["odometry"], **slow)
+        self._receivers = list(st["gps_receivers"]) if st["gps_bias"] else []
+        if len(self._receivers) > len(F.STATE_CHARS["gps"]):
+            raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
         self._counts: Counter = Counter()
@@ -173,9 +191,9 @@ class FusionEngine:
         self._counts["frames"] += 1
         self._record({"type": "frame", "stamp": stamp, "key": key})
         if key > self.seg_start:
-            delta, cov, _ = F.integrate_odometry(self._odom, self.stamps[key - 1], stamp, self.conf["odometry"],
-                                                 self._odom_pose)
+            delta, cov, J = self._odometry(self.stamps[key - 1], stamp)
             self._between[key] = (delta, cov)
+            self._Jc[key] = J
         if self.initialized:
             self._commit_frame(key)
         else:
@@ -222,6 +240,15 @@ class FusionEngine:
         self._counts["odometry"] += 1
         self._odom_pose.append(F.PoseOdomSample(stamp, (float(z[0]), float(z[1]), float(z[2])), c))
 
+    def _odometry(self, t0: float, t1: float) -> tuple[gtsam.Pose2, np.ndarray, np.ndarray | None]:
+        """(delta, tangent cov [3, 3], J [3, 2] d delta / d error state or None) of the odometry over [t0, t1]."""
+        delta, cov, _ = F.integrate_odometry(self._odom, t0, t1, self._oconf, self._odom_pose)
+        pose_form = bool(self._odom_pose) and self._odom_pose[0].stamp <= t0
+        J = None
+        if self.conf["states"]["odometry"] and self._odom and not pose_form:
+            J = F.state_jacobian(self._odom, t0, t1, self._oconf, delta)
+        return delta, cov, J
+
     def _held_speed(self, stamp: float) -> float:
         """Speed (m/s) the odometry reports at ``stamp`` (last reading or last pose increment)."""
         pose = [s for s in self._odom_pose[-2:]] if len(self._odom_pose) >= 2 else []
@@ -231,17 +258,29 @@ class FusionEngine:
         held = next((o for o in reversed(self._odom) if o.stamp <= stamp), None)
         return abs(held.v) if held else 0.0
 
-    def add_gps(self, stamp: float, lat: float, lon: float, cov_enu) -> GateResult:
-        """A GNSS fix (degrees) with its ENU covariance [2, 2] m²; attaches to the nearest frame."""
+    def add_gps(self, stamp: float, lat: float, lon: float, cov_enu, receiver: str = "default") -> GateResult:
+        """A GNSS fix (degrees) with its ENU covariance [2, 2] m²; attaches to the nearest frame.
+        ``receiver`` names its Gauss-Markov bias state (one of ``states.gps_receivers``)."""
         stamp = float(stamp)
         cov = np.asarray(cov_enu, float).reshape(2, 2)
-        self._record({"type": "gps", "stamp": stamp, "lat": float(lat), "lon": float(lon), "cov": cov.tolist()})
+        rec = {"type": "gps", "stamp": stamp, "lat": float(lat), "lon": float(lon), "cov": cov.tolist()}
+        if receiver != "default":
+            rec["receiver"] = receiver
+        self._record(rec)
         self._counts["gps_received"] += 1
+        r = self._receiver_index(receiver)
         p = enu_from_geodetic(self.origin, lat, lon)
         if not self.stamps or stamp > self.stamps[-1]:
-            self._pending_gps.append((stamp, p, cov))
+            self._pending_gps.append((stamp, p, cov, r))
             return GateResult(False, float("nan"), float("nan"), "pending", "gps", None, stamp)
-        return self._attach_gps(stamp, p, cov)
+        return self._attach_gps(stamp, p, cov, r)
+
+    def _receiver_index(self, receiver: str) -> int:
+        if not self._receivers:
+            return 0
+        if receiver not in self._receivers:
+            raise ValueError(f"unknown GPS receiver {receiver!r}; configured: {self._receivers} (states.gps_receivers)")
+        return self._receivers.index(receiver)
 
     def add_visual(self, frame: int | float, pose_map: Pose2, cov_map, converged: bool,
                    quality: dict | None = None) -> GateResult:
@@ -265,6 +304,12 @@ class FusionEngine:
             if self.conf["visual"]["nonconverged"] == "reject":
                 return self._decide(False, np.nan, np.nan, "not_converged", "visual", key, stamp)
             cov, reason = cov * self.conf["visual"]["inflate"], "inflated"
+        p_in, pol = (quality or {}).get("inlier_prob"), self.conf["visual"]["inlier"]
+        if p_in is not None and np.isfinite(p_in):
+            if p_in < pol["min_prob"]:
+                return self._decide(False, np.nan, np.nan, "low_inlier_prob", "visual", key, stamp)
+            if pol["weight"]:
+                cov = cov / max(float(p_in), 0.05)
         m = _Meas("visual", key, stamp, z, cov, reason)
         return self._submit(m)
 
@@ -322,6 +367,10 @@ class FusionEngine:
         x_hat, P = self.backend.estimate(m.key), self.backend.marginal(m.key)
         if m.kind == "visual":
             e, S = F.visual_innovation(x_hat, P, m.z, m.cov)
+        elif self._receivers:
+            bk = F.gps_bias_key(m.key, m.extra.get("receiver", 0))
+            b = self.backend.estimate_point(bk)
+            e, S = F.gps_innovation(x_hat, P, m.z - b, m.cov + self.backend.marginal_key(bk))
         else:
             e, S = F.gps_innovation(x_hat, P, m.z, m.cov)
         return F.mahalanobis2(e, S), self._thr[m.kind]
@@ -330,6 +379,8 @@ class FusionEngine:
         sub = self.conf[m.kind]
         if m.kind == "visual":
             return F.visual_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
+        if self._receivers:
+            return F.gps_bias_factor(m.key, m.extra.get("receiver", 0), m.z, m.cov, sub["kernel"], sub["k"])
         return F.gps_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
 
     def _keeps_graph(self) -> bool:
@@ -342,17 +393,66 @@ class FusionEngine:
 
     # frames --------------------------------------------------------------------------------
     def _commit_frame(self, key: int) -> None:
-        delta, cov = self._between[key]
-        prev = self.backend.estimate(key - 1)
-        graph = gtsam.NonlinearFactorGraph()
-        graph.add(F.between_factor(key - 1, key, delta, cov))
+        graph, kinds = self._link_factors(key)
         values = gtsam.Values()
-        values.insert(frame_key(key), prev.compose(delta))
-        self._push(graph, ["odom"])
+        # the error states enter every factor linearly and are never relinearised (isam2.state_relinearize_
+        # threshold): a zero linearisation point loses nothing and needs no estimate of the previous states
+        c = np.zeros(2) if self.conf["states"]["odometry"] else None
+        self._link_values(key, values, self.backend.estimate(key - 1), c, [np.zeros(2)] * len(self._receivers))
+        self._push(graph, kinds)
         self._freeze_leaving(self.stamps[key])
         self.backend.update(graph, values, {key: self.stamps[key]})
         self._last_key = key
         self._prune_between()
+
+    def _link_factors(self, k: int) -> tuple[gtsam.NonlinearFactorGraph, list[str]]:
+        """Factors from frame k-1 to k: odometry (with the odometry-error state when it has one) and the
+        steps of the sensor-error states."""
+        graph, kinds = gtsam.NonlinearFactorGraph(), []
+        delta, cov = self._between[k]
+        J = self._Jc.get(k)
+        st = self.conf["states"]
+        graph.add(F.odom_state_factor(k - 1, k, delta, J, cov) if J is not None
+                  else F.between_factor(k - 1, k, delta, cov))
+        kinds.append("odom")
+        dt = self.stamps[k] - self.stamps[k - 1]
+        if st["odometry"]:
+            graph.add(F.random_walk_factor(F.odom_state_key(k - 1), F.odom_state_key(k),
+                                           [st["scale_rw"], st["gyro_bias_rw"]], dt))
+            kinds.append("state")
+        for r in range(len(self._receivers)):
+            graph.add(F.gauss_markov_factor(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
+                                            st["gps_bias_sigma"], st["gps_bias_tau_s"]))
+            kinds.append("state")
+        return graph, kinds
+
+    def _link_values(self, k: int, values: gtsam.Values, prev: gtsam.Pose2, c: np.ndarray | None,
+                     biases: list[np.ndarray]) -> None:
+        """Initial values of frame k (pose, error states) from frame k-1's."""
+        delta = self._between[k][0]
+        J = self._Jc.get(k)
+        if J is not None and c is not None:
+            delta = delta.compose(gtsam.Pose2.Expmap(J @ c))
+        values.insert(frame_key(k), prev.compose(delta))
+        if c is not None:
+            values.insert(F.odom_state_key(k), np.asarray(c, float))
+        st = self.conf["states"]
+        a = np.exp(-(self.stamps[k] - self.stamps[k - 1]) / st["gps_bias_tau_s"])
+        for r, b in enumerate(biases):
+            values.insert(F.gps_bias_key(k, r), a * np.asarray(b, float))
+
+    def _state_priors(self, s: int, values: gtsam.Values | None = None) -> tuple[gtsam.NonlinearFactorGraph, list[str]]:
+        """Zero-mean priors on the sensor-error states of a segment's first frame (and their values)."""
+        st = self.conf["states"]
+        graph, kinds = gtsam.NonlinearFactorGraph(), []
+        keys = ([(F.odom_state_key(s), [st["scale_sigma"], st["gyro_bias_sigma"]])] if st["odometry"] else []) + [
+            (F.gps_bias_key(s, r), [st["gps_bias_sigma"]] * 2) for r in range(len(self._receivers))]
+        for key, sig in keys:
+            graph.add(F.point_prior(key, sig))
+            kinds.append("state_prior")
+            if values is not None:
+                values.insert(key, np.zeros(2))
+        return graph, kinds
 
     def _freeze_leaving(self, new_stamp: float) -> None:
         """Fixed lag: remember the final estimate of frames the next update marginalises."""
@@ -371,6 +471,7 @@ class FusionEngine:
                 if k >= self._last_key - 2 or self.backend.alive(self.stamps[k]):
                     break
                 del self._between[k]
+                self._Jc.pop(k, None)
 
     def _prune_odometry(self) -> None:
         """Keep the readings of the last ``odom_keep_s`` before the latest frame (for predict) and newer."""
@@ -397,17 +498,17 @@ class FusionEngine:
     def _resolve_pending_gps(self) -> None:
         ready = [g for g in self._pending_gps if g[0] <= self.stamps[-1]]
         self._pending_gps = [g for g in self._pending_gps if g[0] > self.stamps[-1]]
-        for stamp, p, cov in ready:
-            self._attach_gps(stamp, p, cov)
+        for stamp, p, cov, r in ready:
+            self._attach_gps(stamp, p, cov, r)
 
-    def _attach_gps(self, stamp: float, p: np.ndarray, cov: np.ndarray) -> GateResult:
+    def _attach_gps(self, stamp: float, p: np.ndarray, cov: np.ndarray, receiver: int = 0) -> GateResult:
         key = self._nearest(stamp)
         dt = abs(self.stamps[key] - stamp)
         if dt > self.conf["gps"]["max_dt"]:
             return self._decide(False, np.nan, np.nan, "no_frame", "gps", None, stamp)
         v = self._speed[key]
         cov = cov * self.conf["gps"]["cov_scale"] + np.eye(2) * (v * dt) ** 2
-        return self._submit(_Meas("gps", key, stamp, p, cov))
+        return self._submit(_Meas("gps", key, stamp, p, cov, extra={"receiver": receiver}))
 
     # start-up and kidnapping ---------------------------------------------------------------
     def _dead_reckoning(self) -> list[gtsam.Pose2]:
@@ -471,11 +572,17 @@ class FusionEngine:
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(F.prior_factor(s, T_dr2map, cov_body))
         kinds = ["startup"]
+        g, kk = self._state_priors(s, values)
+        graph.push_back(g)
+        kinds += kk
         for k in range(s, len(self.stamps)):
             values.insert(frame_key(k), T_dr2map.compose(dr[k - s]))
             if k > s:
-                graph.add(F.between_factor(k - 1, k, *self._between[k]))
-                kinds.append("odom")
+                g, kk = self._link_factors(k)
+                graph.push_back(g)
+                kinds += kk
+                for key in _state_keys(self, k):
+                    values.insert(key, np.zeros(2))
         self._push(graph, kinds)
         self.backend.update(graph, values, {k: self.stamps[k] for k in range(s, len(self.stamps))})
         self._last_key = len(self.stamps) - 1
@@ -519,7 +626,8 @@ class FusionEngine:
             self._frozen.pop(k, None)
         buffer = list(r)
         self._reset_segment(start)
-        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {"decided": "gate"}) for m in buffer]
+        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {**m.extra, "decided": "gate"})
+                        for m in buffer]
         self._try_initialize()
 
     def _freeze_all(self) -> None:
@@ -557,8 +665,11 @@ class FusionEngine:
         x, P = self.backend.estimate(k), self.backend.marginal(k)
         if stamp <= self.stamps[k]:
             return from_gtsam(x), cov_body_to_map(P, x.theta())
-        delta, Q, _ = F.integrate_odometry(self._odom, self.stamps[k], float(stamp), self.conf["odometry"],
-                                           self._odom_pose)
+        delta, Q, J = self._odometry(self.stamps[k], float(stamp))
+        if J is not None:                   # the current odometry-error estimate and its uncertainty
+            ck = F.odom_state_key(k)
+            delta = delta.compose(gtsam.Pose2.Expmap(J @ self.backend.estimate_point(ck)))
+            Q = Q + J @ self.backend.marginal_key(ck) @ J.T
         A = F.Ad_inv(delta)
         P_pred = A @ P @ A.T + Q
         y = x.compose(delta)
@@ -597,6 +708,7 @@ class FusionEngine:
         """Every gate rejection (kind, key, stamp, measurement) for reporting or offline re-gating;
         ``accepted_later`` (full mode) marks one a later segment accepted (a re-initialisation's streak)."""
         return [{"kind": m.kind, "key": m.key, "stamp": m.stamp, "z": _zlist(m.z), "cov": m.cov.tolist(),
+                 "receiver": m.extra.get("receiver", 0),
                  "accepted_later": (m.kind, m.key, m.stamp) in self._accepted_ids} for m in self._rejected]
 
     def to_log(self) -> list[dict]:
@@ -654,12 +766,12 @@ class FusionEngine:
                 starts.append(start)
         initial = self._initial_values()
         for k in range(ends[-1], n):              # uninitialised tail: odometry from the last segment
-            graph.add(F.between_factor(k - 1, k, *self._between[k]))
+            graph.push_back(self._link_factors(k)[0])
         junctions = starts[1:]
         if junctions:
             values = batch_optimize(graph, initial)
             for k in self._consistent_junctions(graph, values, junctions):
-                graph.add(F.between_factor(k - 1, k, *self._between[k]))
+                graph.push_back(self._link_factors(k)[0])
         return graph, initial, list(range(n))
 
     def _initial_values(self) -> gtsam.Values:
@@ -673,6 +785,8 @@ class FusionEngine:
             else:
                 p = values.atPose2(frame_key(k - 1)).compose(self._between[k][0])
             values.insert(frame_key(k), p)
+            for key in _state_keys(self, k):
+                values.insert(key, np.zeros(2))
         return values
 
     def _consistent_junctions(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
@@ -722,6 +836,12 @@ def _segment_factors(graph: gtsam.NonlinearFactorGraph, kinds: list[str], start:
         if kinds[i] != "startup" or not absolute:
             out.add(graph.at(i))
     return out
+
+
+def _state_keys(eng: FusionEngine, k: int) -> list[int]:
+    """Keys of frame k's sensor-error states (odometry error, GPS bias per receiver)."""
+    return ([F.odom_state_key(k)] if eng.conf["states"]["odometry"] else []) + [
+        F.gps_bias_key(k, r) for r in range(len(eng._receivers))]
 
 
 def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:

@@ -1,4 +1,8 @@
-"""Factors, noise models, odometry integration and Mahalanobis gating (all built-in GTSAM factors).
+"""Factors, noise models, odometry integration and Mahalanobis gating.
+
+Built-in GTSAM factors wherever one exists; two small ``CustomFactor`` s for the sensor-error
+states (odometry with its error state, biased GPS), each checked against numerical derivatives in
+tests/fusion (the Gauss-Markov bias step is linear: a built-in ``JacobianFactor``).
 
 GPS is a :class:`gtsam.PoseTranslationPrior2D`: its residual is ``t - t_gps`` in **world**
 (ENU) axes, so the ENU covariance of the receiver enters unchanged. A Python
@@ -9,7 +13,9 @@ measured about 5x slower per update, so the built-in is used.
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass
+from functools import partial
 
 import gtsam
 import numpy as np
@@ -19,6 +25,8 @@ from .adapter import cov_map_to_body, frame_key
 __all__ = [
     "robust_noise", "visual_factor", "gps_factor", "between_factor", "prior_factor", "OdomSample",
     "integrate_odometry", "visual_innovation", "gps_innovation", "Ad_inv", "PoseOdomSample", "pose_increment_cov",
+    "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factor",
+    "gps_bias_factor", "point_prior", "random_walk_factor",
 ]
 
 
@@ -265,3 +273,114 @@ def gps_innovation(x_hat: gtsam.Pose2, P_body: np.ndarray, p_enu: np.ndarray, co
 def mahalanobis2(e: np.ndarray, S: np.ndarray) -> float:
     """Squared Mahalanobis distance ``e^T S^-1 e``."""
     return float(e @ np.linalg.solve(S, e))
+
+
+# sensor-error states -------------------------------------------------------------------------
+# Odometry errors: C(k) = (s, b), the speed-scale error (measured v = (1 + s) v_true) and the gyro bias
+# (measured w = w_true + b) in force from frame k on; a random walk from frame to frame. GPS bias of
+# receiver r: a first-order Gauss-Markov Point2 B_r(k) per frame (ENU metres).
+STATE_CHARS = {"odom": "c", "gps": "bdefgh"}
+
+
+def odom_state_key(index: int) -> int:
+    """GTSAM key of frame ``index``'s odometry-error state (speed scale, gyro bias)."""
+    return gtsam.symbol(STATE_CHARS["odom"], int(index))
+
+
+def gps_bias_key(index: int, receiver: int = 0) -> int:
+    """GTSAM key of receiver ``receiver``'s GPS bias at frame ``index``."""
+    return gtsam.symbol(STATE_CHARS["gps"][receiver], int(index))
+
+
+def state_jacobian(samples: list[OdomSample], t0: float, t1: float, conf: dict, delta0: gtsam.Pose2,
+                   eps: tuple[float, float] = (1e-4, 1e-5)) -> np.ndarray:
+    """[3, 2] ``d Log(delta0^-1 delta(c)) / dc`` at c = 0 for the velocity odometry over [t0, t1], where
+    ``delta(c)`` integrates the corrected readings ``v / (1 + s)``, ``w - b`` (central differences)."""
+    stamps = [o.stamp for o in samples]
+    samples = samples[max(0, bisect.bisect_right(stamps, t0) - 1):bisect.bisect_left(stamps, t1)]
+    J = np.zeros((3, 2))
+    for i, h in enumerate(eps):
+        cols = []
+        for sign in (1.0, -1.0):
+            c = np.zeros(2)
+            c[i] = sign * h
+            d, _, _ = integrate_odometry(corrected(samples, c), t0, t1, conf)
+            cols.append(gtsam.Pose2.Logmap(delta0.between(d)))
+        J[:, i] = (cols[0] - cols[1]) / (2 * h)
+    return J
+
+
+def corrected(samples: list[OdomSample], c: np.ndarray) -> list[OdomSample]:
+    """Readings with the odometry errors ``c = (s, b)`` removed: ``v / (1 + s)``, ``w - b``."""
+    return [OdomSample(o.stamp, o.v / (1.0 + c[0]), o.w - c[1], o.var_v, o.var_w) for o in samples]
+
+
+def odom_state_factor(i: int, j: int, delta0: gtsam.Pose2, J: np.ndarray, cov: np.ndarray) -> gtsam.CustomFactor:
+    """Odometry between frames i and j with the error state C(i): ``e = Log(delta0^-1 T_i^-1 T_j) - J c``
+    (the built-in ``BetweenFactorPose2`` residual, less the first-order effect ``J c`` of the odometry
+    errors, ``J`` [3, 2] from :func:`state_jacobian`), noise ``cov`` [3, 3] in the tangent. The pose
+    Jacobians are the built-in factor's own (evaluated in C++); ``de/dc = -J``."""
+    noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, float))
+    unit = gtsam.BetweenFactorPose2(frame_key(i), frame_key(j), delta0, gtsam.noiseModel.Unit.Create(3))
+    keys = [frame_key(i), frame_key(j), odom_state_key(i)]
+    return gtsam.CustomFactor(noise, keys, partial(_odom_state_error, unit, np.asarray(J, float)))
+
+
+def _odom_state_error(unit: gtsam.BetweenFactorPose2, J: np.ndarray, this: gtsam.CustomFactor,
+                      values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+    c = values.atPoint2(this.keys()[2])
+    if H is None:
+        return unit.unwhitenedError(values) - J @ c
+    A, b = unit.linearize(values).jacobian()       # unit noise: A = [de/dT_i, de/dT_j], b = -e
+    H[0] = A[:, :3]
+    H[1] = A[:, 3:]
+    H[2] = -J
+    return -b - J @ c
+
+
+def gauss_markov_factor(key_i: int, key_j: int, dt: float, sigma: float, tau: float) -> gtsam.LinearContainerFactor:
+    """First-order Gauss-Markov step ``b_j = a b_i + w``, ``a = exp(-dt / tau)``, ``w ~ N(0, sigma² (1 - a²) I)``:
+    ``e = b_j - a b_i``. Linear in the two Point2 states, so it is GTSAM's built-in ``JacobianFactor``
+    (``-a I``, ``I``) in a ``LinearContainerFactor`` linearised at zero (exact for a vector space)."""
+    a = float(np.exp(-dt / tau))
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, max(sigma * np.sqrt(1 - a * a), 1e-9))
+    lin = gtsam.Values()
+    lin.insert(key_i, np.zeros(2))
+    lin.insert(key_j, np.zeros(2))
+    jf = gtsam.JacobianFactor(key_i, -a * np.eye(2), key_j, np.eye(2), np.zeros(2), noise)
+    return gtsam.LinearContainerFactor(jf, lin)
+
+
+def gps_bias_factor(index: int, receiver: int, p_enu: np.ndarray, cov_enu: np.ndarray, kernel: str | None,
+                    k: float) -> gtsam.CustomFactor:
+    """GPS fix of a biased receiver: ``e = t + b - p_gps`` in ENU metres (cov ``cov_enu`` [2, 2]);
+    ``de/dT = [R(yaw), 0]`` (right perturbation), ``de/db = I``."""
+    z = np.asarray(p_enu, float).reshape(2)
+    keys = [frame_key(index), gps_bias_key(index, receiver)]
+    return gtsam.CustomFactor(robust_noise(cov_enu, kernel, k), keys, partial(_gps_bias_error, z))
+
+
+def _gps_bias_error(z: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Values,
+                    H: list[np.ndarray] | None) -> np.ndarray:
+    k = this.keys()
+    x, b = values.atPose2(k[0]), values.atPoint2(k[1])
+    if H is not None:
+        th = x.theta()
+        c, s = math.cos(th), math.sin(th)
+        H[0] = np.array([[c, -s, 0.0], [s, c, 0.0]])
+        H[1] = _I2
+    return np.array([x.x() + b[0] - z[0], x.y() + b[1] - z[1]])
+
+
+_I2 = np.eye(2)
+
+
+def point_prior(key: int, sigmas: np.ndarray) -> gtsam.PriorFactorPoint2:
+    """Zero-mean prior on a Point2 state with per-axis ``sigmas`` [2]."""
+    return gtsam.PriorFactorPoint2(key, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float)))
+
+
+def random_walk_factor(key_i: int, key_j: int, sigmas_per_sqrt_s: np.ndarray, dt: float) -> gtsam.BetweenFactorPoint2:
+    """Random walk of a Point2 state over ``dt`` s (built-in ``BetweenFactorPoint2`` with zero motion)."""
+    sig = np.asarray(sigmas_per_sqrt_s, float) * np.sqrt(max(dt, 1e-6))
+    return gtsam.BetweenFactorPoint2(key_i, key_j, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(sig))

@@ -19,10 +19,11 @@ from scipy.stats import chi2
 from pureacl.geometry import GeoOrigin, Pose2
 
 from . import factors as F
-from .adapter import frame_key
+from .adapter import cov_body_to_map, frame_key
 from .engine import FusionEngine, batch_optimize
 
-__all__ = ["read_log", "replay", "smooth_log", "write_tum", "write_kitti", "read_tum", "read_kitti"]
+__all__ = ["read_log", "replay", "replay_online", "smooth_log", "batch_marginals", "write_cov",
+            "write_tum", "write_kitti", "read_tum", "read_kitti"]
 
 
 def read_log(path: str | Path) -> tuple[dict, list[dict]]:
@@ -42,9 +43,10 @@ def read_log(path: str | Path) -> tuple[dict, list[dict]]:
     return header, records
 
 
-def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None) -> FusionEngine:
-    """Feed records to a new engine in log (arrival) order."""
-    eng = FusionEngine(conf, origin)
+def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
+           engine: FusionEngine | None = None) -> FusionEngine:
+    """Feed records to a new engine (or ``engine``) in log (arrival) order."""
+    eng = FusionEngine(conf, origin) if engine is None else engine
     for r in records:
         t = r["type"]
         if t == "header":
@@ -56,7 +58,7 @@ def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None) -> 
         elif t == "odom_pose":
             eng.add_odometry_pose(r["stamp"], np.asarray(r["pose"], float), r.get("cov"))
         elif t == "gps":
-            eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"])
+            eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"], r.get("receiver", "default"))
         elif t == "visual":
             frame = r["key"] if r.get("key") is not None else r["stamp"]
             eng.add_visual(frame, Pose2.from_xyyaw(*r["pose"]), r["cov_map"], r["converged"], r.get("quality"))
@@ -65,12 +67,53 @@ def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None) -> 
     return eng
 
 
-def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None, regate: bool = True
-               ) -> tuple[np.ndarray, np.ndarray, dict]:
+def replay_online(records: list[dict], origin: GeoOrigin, conf: dict | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, FusionEngine]:
+    """Replay a log through the online engine and keep each frame's estimate *as first published*.
+
+    Frame k is published once its own measurements are in: everything the log delivers after the frame
+    line up to the first later datum (the next frame, or odometry / GPS stamped after the frame; its
+    PureACL result, stamped with the image, counts as its own). This is what the service publishes for
+    that camera set. Frames before start-up have no estimate and are left out.
+
+    Returns:
+        (stamps [K], poses [K, 3] x, y, yaw, map-axes covariances [K, 3, 3], the engine).
+    """
+    eng = FusionEngine(conf, origin)
+    out: list[tuple[float, np.ndarray, np.ndarray]] = []
+    open_key: int | None = None
+    for r in records:
+        if r["type"] == "header":
+            continue
+        later = r["type"] == "frame" or (r["type"] in ("odom", "odom_pose", "gps") and r["stamp"] > eng.stamps[-1]) \
+            if eng.stamps else False
+        if open_key is not None and later:
+            _publish(eng, open_key, out)
+            open_key = None
+        replay([r], origin, engine=eng)
+        if r["type"] == "frame":
+            open_key = len(eng.stamps) - 1
+    if open_key is not None:
+        _publish(eng, open_key, out)
+    stamps = np.array([o[0] for o in out])
+    poses = np.array([o[1] for o in out]).reshape(-1, 3)
+    covs = np.array([o[2] for o in out]).reshape(-1, 3, 3)
+    return stamps, poses, covs, eng
+
+
+def _publish(eng: FusionEngine, key: int, out: list) -> None:
+    est = eng.estimate(key)
+    if est is not None:
+        out.append((eng.stamps[key], est[0].numpy().astype(float), np.asarray(est[1], float)))
+
+
+def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None, regate: bool = True,
+               marginals: bool = True) -> tuple[np.ndarray, np.ndarray, dict]:
     """Batch-smoothed trajectory of a log.
 
     Returns:
-        (stamps [K], poses [K, 3] x, y, yaw, info dict with counts).
+        (stamps [K], poses [K, 3] x, y, yaw, info dict with counts and, with ``marginals``, ``cov_map``
+        [K, 3, 3]: each frame's marginal covariance of (x, y, yaw) in map axes).
     """
     conf = {**(conf or {}), "mode": "full", "store_graph": True, "record": False}
     eng = replay(records, origin, conf)
@@ -87,7 +130,27 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
                        values.atPose2(frame_key(k)).theta()] for k in keys]).reshape(-1, 3)
     info = {"frames": len(keys), "factors": int(graph.size()), "readmitted": int(readmitted),
             "online_stats": eng.stats()}
+    if marginals:
+        info["cov_map"] = batch_marginals(graph, values, keys)
     return np.array([eng.stamps[k] for k in keys]), poses, info
+
+
+def batch_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int]) -> np.ndarray:
+    """[K, 3, 3] marginal covariances of frames ``keys`` in map axes (GTSAM's body-frame marginals rotated
+    by each frame's yaw, as in docs/PROTOCOL.md)."""
+    try:
+        marg = gtsam.Marginals(graph, values)
+    except RuntimeError:
+        marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
+    return np.array([cov_body_to_map(marg.marginalCovariance(frame_key(k)), values.atPose2(frame_key(k)).theta())
+                     for k in keys]).reshape(-1, 3, 3)
+
+
+def write_cov(path: str | Path, stamps: np.ndarray, covs: np.ndarray) -> None:
+    """JSON lines ``{"stamp": s, "cov": [[...3x3...]]}`` over (x, y, yaw) in map axes."""
+    with open(path, "w") as f:
+        for t, c in zip(stamps, covs):
+            f.write(json.dumps({"stamp": float(t), "cov": np.asarray(c, float).tolist()}) + "\n")
 
 
 def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
@@ -110,6 +173,11 @@ def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.
             z = gtsam.Pose2(*r["z"])
             e, S = F.visual_innovation(x, P, z, cov)
             factor = F.visual_factor(k, z, cov, sub["kernel"], sub["k"])
+        elif eng._receivers:                 # biased receiver: innovation against position + bias
+            bk = F.gps_bias_key(k, r["receiver"])
+            z = np.asarray(r["z"]) - values.atPoint2(bk)
+            e, S = F.gps_innovation(x, P, z, cov + marg.marginalCovariance(bk))
+            factor = F.gps_bias_factor(k, r["receiver"], np.asarray(r["z"]), cov, sub["kernel"], sub["k"])
         else:
             e, S = F.gps_innovation(x, P, np.asarray(r["z"]), cov)
             factor = F.gps_factor(k, np.asarray(r["z"]), cov, sub["kernel"], sub["k"])

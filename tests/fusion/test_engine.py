@@ -112,8 +112,8 @@ def test_predict_between_frames_and_covariance_growth(drive):
         eng.add_odometry(*r)
     p1, c1 = eng.predict(t_k + 0.25)
     i = np.searchsorted(drive.odom[:, 0], t_k + 0.25)
-    gt_next = drive.gt_pose[np.searchsorted(drive.gt_stamp, t_k + 0.25 - 1e-9)]
-    err = p1.numpy() - gt_next
+    gt_next = np.array([np.interp(t_k + 0.25, drive.gt_stamp, drive.gt_pose[:, j]) for j in range(2)])
+    err = p1.numpy()[:2] - gt_next           # the truth at the predicted stamp (between two frames)
     assert np.linalg.norm(err[:2]) < 0.1 + 3 * np.sqrt(np.trace(c1[:2, :2]))
     assert np.trace(c1[:2, :2]) > np.trace(c0[:2, :2]) and i > 0
     # far horizon with no new odometry: still a pose, covariance larger
@@ -171,8 +171,9 @@ def test_fixed_lag_bounded_and_too_late(drive):
     eng = FusionEngine({"mode": "fixed_lag", "lag_s": 2.0, "record": False}, drive.origin)
     for e in _events(drive, vis[:-30], 0.0):
         _feed(eng, e[3], e[4])
-    n_live = eng.backend.all_estimates().size()
+    n_live = len(eng.backend.live_indices())                   # frames in the window
     assert n_live <= 2.0 * drive.meta["rate_hz"] + 3
+    assert eng.backend.all_estimates().size() <= 3 * n_live      # + each frame's two error states
     old = vis[10]
     r = eng.add_visual(old["key"], Pose2.from_xyyaw(*old["pose"]), old["cov_map"], True)
     assert not r.accepted and r.reason == "too_late"

@@ -87,14 +87,16 @@ def test_gps_jump_reinit_keeps_estimating(drive, mode):
 
 @pytest.mark.parametrize("mode", ["fixed_lag", "full"])
 def test_long_gps_outage_then_jump(drive, mode):
-    """12 s without GPS (odometry only), then the fixes come back 60 m away: re-initialise and keep going."""
+    """12 s without GPS (odometry only), then the fixes come back 150 m away: re-initialise and keep going.
+    (GPS-only, the position sigma after such an outage is 10-20 m with the odometry-error states: a jump of
+    60 m can pass the widened gate and is then followed as motion, not as a re-initialisation.)"""
     t0, t1 = drive.gt_stamp[50], drive.gt_stamp[170]
-    gps = _shifted_gps(drive, t1, [60.0, 0.0])
+    gps = _shifted_gps(drive, t1, [150.0, 0.0])
     eng, checked = _replay_checked(drive, {"mode": mode}, gps=gps, drop_gps=lambda t: t0 <= t < t1)
     st = eng.stats()
     assert st["reinit"] >= 1 and checked > 300
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
+    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [150.0, 0.0])) < 8.0
 
 
 @pytest.mark.parametrize("mode", ["fixed_lag", "full"])

@@ -60,6 +60,12 @@ def test_gps_jump_reinit_smooths_every_frame(drive):
     assert np.abs(np.array([ref[k].numpy() for k in range(K)]) - poses).max() < 1e-3
 
 
+def _is_odometry_link(factor) -> bool:
+    """Odometry between two consecutive frames (built-in between, or with the odometry-error state)."""
+    frames = sorted(gtsam.Symbol(k).index() for k in factor.keys() if chr(gtsam.Symbol(k).chr()) == "x")
+    return len(frames) == 2 and frames[1] == frames[0] + 1
+
+
 def test_spurious_reinits_are_linked_into_one_graph(drive):
     """A too-strict online gate (gate_prob 0.6, 3 rejections re-initialise) splits a PureACL-only drive into
     many segments whose odometry links are consistent: offline they form one graph, every frame comes back,
@@ -74,7 +80,7 @@ def test_spurious_reinits_are_linked_into_one_graph(drive):
     assert eng.stats()["reinit"] >= 5
     graph, _, keys = eng.batch_problem()
     K = len(drive.gt_stamp)
-    links = sum(isinstance(graph.at(i), gtsam.BetweenFactorPose2) for i in range(graph.size()))
+    links = sum(_is_odometry_link(graph.at(i)) for i in range(graph.size()))
     assert keys == list(range(K)) and links >= K - 3      # odometry between (nearly) every consecutive pair
     stamps, poses, info = smooth_log(eng.to_log(), drive.origin, conf)
     assert len(stamps) == K and np.isfinite(poses).all()

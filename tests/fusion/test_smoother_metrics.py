@@ -92,7 +92,7 @@ def test_cli_smooth_and_drift(drive, tmp_path):
     assert cli_drift.run(args) == 0
     res = json.loads(out.read_text())
     assert set(res) == {"odometry", "gps_odometry", "visual", "fused_online", "fused_offline"}
-    assert all(set(v) == {"ate_rmse", "rpe_100m", "max"} for v in res.values())
+    assert all({"ate_rmse", "rpe_100m", "max"} <= set(v) for v in res.values())
     assert res["fused_online"]["ate_rmse"] < res["gps_odometry"]["ate_rmse"]
     assert res["fused_offline"]["ate_rmse"] <= res["fused_online"]["ate_rmse"] * 1.05
     assert (tmp_path / "synth_0000_trajectories.png").stat().st_size > 1000

@@ -1,0 +1,85 @@
+"""The sensor-error-state factors (CustomFactor) against numerical derivatives, and the error-state model."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from fusion import factors as F
+from fusion.adapter import frame_key
+from fusion.engine import default_conf
+
+
+def _values(entries):
+    v = gtsam.Values()
+    for k, x in entries:
+        v.insert(k, x)
+    return v
+
+
+def _retract(x, d):
+    return x.retract(d) if isinstance(x, gtsam.Pose2) else x + d
+
+
+def _numerical(f, entries, eps=1e-6):
+    """Blocks of d unwhitenedError / d (tangent of each variable), central differences."""
+    blocks = []
+    for i, (_k, x) in enumerate(entries):
+        n = 3 if isinstance(x, gtsam.Pose2) else 2
+        cols = []
+        for j in range(n):
+            d = np.zeros(n)
+            d[j] = eps
+            plus = [(kk, _retract(xx, d) if ii == i else xx) for ii, (kk, xx) in enumerate(entries)]
+            minus = [(kk, _retract(xx, -d) if ii == i else xx) for ii, (kk, xx) in enumerate(entries)]
+            cols.append((f.unwhitenedError(_values(plus)) - f.unwhitenedError(_values(minus))) / (2 * eps))
+        blocks.append(np.stack(cols, 1))
+    return np.hstack(blocks)
+
+
+def _analytic(f, entries):
+    """Unwhitened Jacobian from the factor's own linearisation (its noise here is unit)."""
+    A, _ = f.linearize(_values(entries)).jacobian()
+    return A
+
+
+def test_odometry_state_factor_jacobians():
+    J = np.array([[-8.0, 0.0], [0.1, -0.4], [0.0, -0.1]])
+    f = F.odom_state_factor(0, 1, gtsam.Pose2(1.0, 0.05, 0.1), J, np.eye(3))
+    entries = [(frame_key(0), gtsam.Pose2(1.0, 2.0, 0.3)), (frame_key(1), gtsam.Pose2(2.1, 2.5, 0.45)),
+               (F.odom_state_key(0), np.array([0.02, -0.01]))]
+    assert np.allclose(_analytic(f, entries), _numerical(f, entries), atol=1e-6)
+
+
+def test_gauss_markov_and_gps_bias_factor_jacobians():
+    entries = [(F.gps_bias_key(0), np.array([0.3, -1.0])), (F.gps_bias_key(1), np.array([0.5, -0.8]))]
+    gm = F.gauss_markov_factor(F.gps_bias_key(0), F.gps_bias_key(1), 10.0, 1.0, 20.0)
+    a = np.exp(-0.5)
+    sigma = np.sqrt(1 - a * a)          # the step's noise: sigma_b² (1 - a²)
+    # a linear (built-in JacobianFactor) factor: 0.5 |e / sigma|² with e = b_j - a b_i
+    e = entries[1][1] - a * entries[0][1]
+    assert gm.error(_values(entries)) == pytest.approx(0.5 * np.sum((e / sigma) ** 2), rel=1e-9)
+    assert np.allclose(_analytic(gm, entries) * sigma, np.hstack([-a * np.eye(2), np.eye(2)]), atol=1e-9)
+    g = F.gps_bias_factor(0, 0, np.array([2.0, 0.5]), np.eye(2), None, 0.0)
+    entries = [(frame_key(0), gtsam.Pose2(3.0, -1.0, 0.8)), (F.gps_bias_key(0), np.array([0.4, -0.2]))]
+    assert np.allclose(_analytic(g, entries), _numerical(g, entries), atol=1e-7)
+    assert np.allclose(g.unwhitenedError(_values(entries)), [3.0 + 0.4 - 2.0, -1.0 - 0.2 - 0.5])
+    # same position Jacobian as the built-in PoseTranslationPrior2D
+    builtin = F.gps_factor(0, np.array([2.0, 0.5]), np.eye(2), None, 0.0)
+    A_b, _ = builtin.linearize(_values(entries[:1])).jacobian()
+    assert np.allclose(_analytic(g, entries)[:, :3], A_b, atol=1e-9)
+
+
+def test_state_jacobian_predicts_corrected_odometry():
+    """delta0 ∘ Exp(J c) matches re-integrating the readings corrected by c, to first order."""
+    conf = {**default_conf["odometry"], "rel_sigma_v": 0.0, "sigma_w_bias": 0.0}
+    samples = [F.OdomSample(0.02 * i, 9.0 + 0.2 * i, 0.15 - 0.02 * i, 0.01, 1e-4) for i in range(10)]
+    delta0, _, _ = F.integrate_odometry(samples, 0.0, 0.2, conf)
+    J = F.state_jacobian(samples, 0.0, 0.2, conf, delta0)
+    c = np.array([0.02, 0.008])
+    def err(c):
+        exact, _, _ = F.integrate_odometry(F.corrected(samples, c), 0.0, 0.2, conf)
+        return np.abs(gtsam.Pose2.Logmap(exact.between(delta0.compose(gtsam.Pose2.Expmap(J @ c))))).max()
+
+    assert err(c) < 2e-3 and err(c / 2) < 0.3 * err(c)            # second order: v / (1 + s) vs v (1 - s)
+    assert J[0, 0] == pytest.approx(-sum(s.v for s in samples) * 0.02, rel=0.02)     # d(distance)/ds
+    assert J[2, 1] == pytest.approx(-0.2, rel=1e-3)                                  # d(yaw)/db = -dt
