@@ -43,6 +43,33 @@ from service.replay import replay_drive
 from service.zconf import client_conf, make_zenoh_config
 
 HEADING = "## Service path (`benchmarks/bench_service_path.py`)"
+NOTES = """
+Where the in-service time went (profiled 2026-12-18 on this 2-core machine, shared with other jobs), and what changed:
+
+- **Patch cut.** `TileSource.patch` maps all 65,536 pixel centres ENU -> geodetic -> Mercator for every
+  frame: 28 ms per 256 px patch at load 6 (56 ms at load 10), a third of the model's own time, and its
+  numpy matrix products went through threaded OpenBLAS, which under load cost tens of ms more. The
+  service's maps (`pureacl.data.maps.XyzSource`, also behind URL templates) evaluate that mapping on a
+  9 x 9 grid and interpolate (no BLAS): 3.4 ms at load 6, the same pixels within one grey level
+  (`tests/data/test_maps.py`). GeoTIFFs small enough are decoded once, so a patch is an array slice.
+- **Torch threads against everything else.** With 2 intra-op threads on the 2 shared cores one frame
+  took from 73 ms to over 5 s, depending on what else ran that minute (`--threads 2`, one round at load
+  5.8: reference 3760 ms, bench_model 522 ms, the service 100 ms); OpenMP's barriers wait for a thread
+  the scheduler has parked. With 1 thread the same frames take 74-160 ms. `localizer.threads` now
+  defaults to 1; give PureACL more only on cores nothing else needs.
+- **zenoh's threads.** With 1 torch thread, opening a zenoh session (peer, loopback) and closing it
+  changed a frame by under 3 % (159 / 158 / 155 ms, then 74 / 73 / 72 ms at 2 threads in a quiet
+  minute): no measurable contention. Subscriber callbacks only check headers and enqueue; the
+  vehicle's worker thread runs PureACL.
+- **Copies.** Image -> tensor and the JPEG decode of a 320x96 frame take well under 1 ms each (a
+  1242x375 frame: about 1 ms); nothing to gain there.
+- **What remains between image and pose** is about 12 ms median: fusion and the journal (about 4 ms,
+  `compute_ms` - `timing_ms.localize`), the decode, two zenoh hops on loopback and the worker's wake-up.
+- Absolute figures here are about twice the idle-core ones (bench_model: 52.5 ms on an idle core);
+  the service's PureACL time came out below the reference's in every round, which is load, not a
+  different computation (both time the same `FrameLocalizer.localize` call on the same inputs). A rerun
+  on a quiet machine is needed for idle figures; the ratio is what this run shows.
+"""
 
 
 def _port() -> int:
@@ -85,9 +112,10 @@ def reference(conf: dict, drive: Path, inits: dict[float, list[float]], threads:
 
 
 def service_round(drive: Path, frames: int, threads: int, tmp: Path
-                  ) -> tuple[list[float], list[float], dict[float, list[float]]]:
-    """(PureACL ms in the service, latency ms image-in -> fused-out, PureACL's prior by stamp) for one
-    lockstep replay."""
+                  ) -> tuple[list[float], list[float], dict[float, list[float]], float]:
+    """(PureACL ms in the service, latency ms image-in -> fused-out, PureACL's prior by stamp, median ms of
+    the whole camera-set processing (``status.compute_ms``: PureACL + fusion + journal)) for one lockstep
+    replay."""
     port = _port()
     ep = f"tcp/127.0.0.1:{port}"
     router = zenoh.open(make_zenoh_config(client_conf(listen=[ep], mode="router", multicast_scouting=False)))
@@ -110,6 +138,7 @@ def service_round(drive: Path, frames: int, threads: int, tmp: Path
             st = replay_drive(drive, rate=0, session=session, lockstep=True, max_frames=frames, lockstep_timeout=300)
             col.wait(1, 10)
         inits = {v["stamp"]: v["init"] for v in vis.poses}
+        status = query_json(session, "pureacl/v1/car1/status", "status", timeout=10)["vehicles"]["car1"]
         ran = [p for p in col.poses if p.get("timing_ms", {}).get("localize", 0) > 0 and p["stamp"] in st.publish_times]
         comp = [p["timing_ms"]["localize"] for p in ran]
         lat = [1e3 * (p["_received"] - st.publish_times[p["stamp"]]) for p in ran]
@@ -118,7 +147,19 @@ def service_round(drive: Path, frames: int, threads: int, tmp: Path
         proc.wait(30)
         session.close()
         router.close()
-    return comp[1:], lat[1:], inits
+    return comp[1:], lat[1:], inits, status["compute_ms"]["median"]
+
+
+def bench_model_frame(threads: int, tmp: Path) -> dict:
+    """``benchmarks.bench_model``'s front-camera figures (best of its repeats) in a child process, now."""
+    import json
+
+    out = tmp / f"bm_{time.monotonic_ns()}.json"
+    ckpt = Path(__file__).resolve().parents[1] / "pureacl" / "weights" / "pureacl_front.pt"
+    subprocess.run([sys.executable, "-m", "benchmarks.bench_model", "--threads", str(threads), "--runs", "1",
+                    "--repeats", "9", "--json", str(out), "--checkpoint", str(ckpt)], check=True,
+                   env={**os.environ, "OMP_NUM_THREADS": str(threads)}, capture_output=True)
+    return json.loads(out.read_text())["front"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -132,10 +173,12 @@ def main(argv: list[str] | None = None) -> int:
     conf = load_service_config(update={"vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
                                        "localizer": {"threads": args.threads}})
     load0 = os.getloadavg()[0]
-    ref, cut, comp, lat = [], [], [], []
+    ref, cut, comp, lat, whole, bm = [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            s, lt, inits = service_round(drive, args.frames, args.threads, Path(tmp))
+            s, lt, inits, wm = service_round(drive, args.frames, args.threads, Path(tmp))
+            whole.append(wm)
+            bm.append(bench_model_frame(args.threads, Path(tmp))["frame_ms"])
             w, c = reference(conf, drive, inits, args.threads)
             ref += w
             cut += c
@@ -143,11 +186,13 @@ def main(argv: list[str] | None = None) -> int:
             lat += lt
             print(f"round {r}: reference {statistics.median(w):.1f} ms, cut {statistics.median(c):.1f} ms, "
                   f"service PureACL {statistics.median(s):.1f} ms, latency {statistics.median(lt):.1f} ms "
-                  f"(n={len(s)})", flush=True)
+                  f"(n={len(s)}), bench_model whole frame {bm[-1]:.1f} ms", flush=True)
     res = {"ref": statistics.median(ref), "cut": statistics.median(cut), "comp": statistics.median(comp),
            "lat": statistics.median(lat), "lat_p95": float(np.percentile(lat, 95)), "n": len(comp),
-           "load0": load0, "load1": os.getloadavg()[0]}
+           "load0": load0, "load1": os.getloadavg()[0], "set": statistics.median(whole),
+           "bm": statistics.median(bm)}
     res["ratio"] = res["comp"] / res["ref"]
+    res["ratio_bm"] = res["comp"] / res["bm"]
     print(res)
     if args.write:
         _write(res, args)
@@ -157,6 +202,8 @@ def main(argv: list[str] | None = None) -> int:
 def _write(res: dict, args) -> None:
     ok1 = "met" if res["ratio"] <= 1.15 else "missed"
     ok2 = "met" if res["lat"] <= res["ref"] + 20 else "missed"
+    ok3 = "met" if res["ratio_bm"] <= 1.15 else "missed"
+    ok4 = "met" if res["lat"] <= res["bm"] + 20 else "missed"
     text = f"""{HEADING}
 
 `OMP_NUM_THREADS={args.threads} .venv/bin/python -m benchmarks.bench_service_path --threads {args.threads} --frames \
@@ -169,13 +216,18 @@ compares like with like). Simulator drive `{_drive().name}` (1 camera, 320x96 px
 
 | figure | median (ms) | target | |
 | --- | --- | --- | --- |
-| reference: `FrameLocalizer.localize`, patch already cut (the whole-frame figure) | {res['ref']:.1f} | | |
+| `benchmarks.bench_model` whole frame (front, shipped weights; best of 9, median over the rounds) | \
+{res['bm']:.1f} | | |
+| reference: `FrameLocalizer.localize` in this process on the service's frames and priors, patch already cut \
+| {res['ref']:.1f} | | |
 | patch cut alone (`XyzSource`, a cache miss) | {res['cut']:.1f} | | |
 | PureACL compute in the service (`timing_ms.localize`: cut + model) | {res['comp']:.1f} | <= {1.15 * res['ref']:.1f} \
-(reference + 15 %) | {ok1} ({100 * (res['ratio'] - 1):+.0f} %) |
+(reference + 15 %) | {ok1} ({100 * (res['ratio'] - 1):+.0f} %); against bench_model: {ok3} \
+({100 * (res['ratio_bm'] - 1):+.0f} %) |
+| whole camera set in the service (`status.compute_ms`: PureACL + fusion + journal) | {res['set']:.1f} | | |
 | image published -> fused pose received (p95 {res['lat_p95']:.1f}) | {res['lat']:.1f} | <= {res['ref'] + 20:.1f} \
-(reference + 20 ms) | {ok2} |
-"""
+(reference + 20 ms) | {ok2}; bench_model + 20 ms = {res['bm'] + 20:.1f}: {ok4} |
+""" + NOTES
     replace_section("## Service path ", text)
 
 
