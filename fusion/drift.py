@@ -141,7 +141,7 @@ def _feed(eng: FusionEngine, kind: str, p) -> None:
     elif kind == "gps":
         eng.add_gps(p[0], p[1], p[2], [[p[3], p[4]], [p[4], p[5]]])
     else:
-        eng.add_visual(int(p["key"]), Pose2.from_xyyaw(*p["pose"]), p["cov_map"], p["converged"])
+        eng.add_visual(int(p["key"]), Pose2.from_xyyaw(*p["pose"]), p["cov_map"], p["converged"], p.get("quality"))
 
 
 def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float]:
