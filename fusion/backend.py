@@ -17,8 +17,9 @@ __all__ = ["Backend", "make_isam2_params"]
 def make_isam2_params(conf: dict, factorization: str | None = None) -> gtsam.ISAM2Params:
     """ISAM2Params from the engine's ``isam2`` config."""
     p = gtsam.ISAM2Params()
-    thr = gtsam.ISAM2ThresholdMap()                 # poses at the configured threshold; the sensor-error
-    thr.insert(("x", np.full(3, conf["relinearize_threshold"])))   # states enter (nearly) linearly: never
+    thr = gtsam.ISAM2ThresholdMap()
+    t = np.broadcast_to(np.asarray(conf["relinearize_threshold"], float), (3,))   # poses: [x, y, yaw] or one number
+    thr.insert(("x", np.array(t)))                  # the states enter (nearly) linearly: never relinearised
     for ch in "cbdefgh":
         thr.insert((ch, np.full(2, conf["state_relinearize_threshold"])))
     p.setRelinearizeThreshold(thr)

@@ -49,7 +49,7 @@ default_conf: dict = {
     "keep_trajectory": True,            # fixed lag: keep final estimates of marginalised frames (24 B/frame)
     "max_pending_decisions": 10000,     # decisions() buffer (oldest dropped, counted, if never drained)
     "max_rejected": 100000,             # rejected measurements kept for rejected() / offline re-gating
-    "isam2": {"relinearize_threshold": 0.05, "state_relinearize_threshold": 1.0, "relinearize_skip": 1,
+    "isam2": {"relinearize_threshold": [0.25, 0.25, 0.05], "state_relinearize_threshold": 1.0, "relinearize_skip": 1,
               "factorization": "CHOLESKY",
               "find_unused_factor_slots": True},
     "odometry": {
@@ -57,8 +57,8 @@ default_conf: dict = {
         "rel_sigma_v": 0.015,           # slowly varying speed-scale error (fraction; set to the odometry's)
         "sigma_w_bias": 0.002,          # slowly varying gyro bias, rad/s
         "corr_time": 1.0,               # seconds: how long those errors stay correlated
-        "lateral_sigma": 0.02,          # slip, m per sqrt(m)
-        "yaw_sigma_per_m": 0.0005,      # rad per sqrt(m)
+        "lateral_sigma": 0.03,          # slip, m per sqrt(m) (KITTI OXTS: a car's real side-slip)
+        "yaw_sigma_per_m": 0.002,       # rad per sqrt(m)
         "min_var": 1e-10,
         "no_odom_sigma": [2.0, 0.3],    # m/s, rad/s per sqrt(s) before any odometry (no motion information)
         "max_hold_s": 0.5,              # a reading (or the last pose increment's rate) is held at most this long
@@ -67,7 +67,8 @@ default_conf: dict = {
         "gap": {"sigma_v": 0.5, "sigma_acc": 1.5, "sigma_w": 0.05, "sigma_yaw_acc": 0.15, "sigma_lat": 0.5},
         # pose-form odometry (add_odometry_pose) without a covariance: noise per metre travelled and per
         # radian turned (m / sqrt(m), rad / sqrt(rad), rad / sqrt(m)) plus a floor per increment
-        "pose": {"sigma_xy_per_m": 0.02, "sigma_yaw_per_rad": 0.02, "sigma_yaw_per_m": 0.0005,
+        # (defaults: S-PTAM stereo SLAM on KITTI 00 over 10-frame increments)
+        "pose": {"sigma_xy_per_m": 0.06, "sigma_yaw_per_rad": 0.02, "sigma_yaw_per_m": 0.005,
                  "min_sigma_xy": 0.002, "min_sigma_yaw": 0.0002},
     },
     # sensor errors as states (GTSAM variables per frame): the odometry's speed-scale error and gyro bias
