@@ -129,6 +129,11 @@ class VehicleWorker:
             self.bad_images += 1
             self.svc.report(self.name, e.code, e.message, key, stamp)
             return
+        except Exception as e:  # a bug must not leave the input unanswered (or escape into zenoh's thread)
+            log.exception("image on %s", key)
+            self.bad_images += 1
+            self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", key, stamp)
+            return
         self.rings[camera].push(Frame(camera, stamp, (header, body, key, ros), time.monotonic()))
         self.wake.set()
 
@@ -154,6 +159,9 @@ class VehicleWorker:
 
     def _check_stamp(self, camera: str, stamp: float) -> None:
         prev = self._last_arrival.get(camera)
+        if camera == self.rig.names[0]:  # a set's stamp is its first camera's: also after the journal's frames
+            fused = self.proc.clock.last.get("frame")
+            prev = fused if prev is None else (prev if fused is None else max(prev, fused))
         if prev is not None and stamp <= prev:
             raise P.BadInput("stamp_backwards", f"camera {camera} image stamp {stamp:.6f} is not after the previous "
                                                 f"{prev:.6f}")

@@ -17,7 +17,7 @@ from pureacl.paths import kitti_sample_dir
 from service import protocol as P
 from service.cli_serve import one_vehicle
 from service.config import load_service_config
-from service.echo import PoseCollector
+from service.echo import PoseCollector, query_json
 from service.vehicles import load_vehicle_setup
 from service.zconf import client_conf
 
@@ -61,6 +61,12 @@ def test_real_kitti_frames_on_a_geotiff_map_give_fused_and_visual_poses(tmp_path
             if k % 10 == 0:
                 lat, lon, _ = origin.from_enu(-15.0 + 5.0 * t, 0.0)
                 pubs[KEYS.gps].put(P.encode_gps(t, float(lat), float(lon), 150.0, np.eye(2)))
+        def counted() -> bool:  # GPS and odometry reach the worker before the images (other keys: no order)
+            st = query_json(client, KEYS.status, "status", timeout=5.0)
+            c = st["vehicles"]["car1"]["counters"] if st else {}
+            return c.get("gps") == 7 and c.get("odom") == 61
+
+        assert wait_until(counted, 20)
         stamps = [6.0, 6.1]
         for i, t in enumerate(stamps):
             pubs[KEYS.odom].put(P.encode_odom(t + 0.05, 5.0, 0.0, 0.01, 1e-4))
