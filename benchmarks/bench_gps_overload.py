@@ -1,6 +1,7 @@
 """GPS under overload: frames dropped, every fix still attached (issue #16, item 3).
 
-Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.bench_gps_overload --rate 3 --delay 0.1 [--drives 4]``
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.bench_gps_overload --rate 3 --delay 0.1 [--drives 4]
+[--without-anchors]`` (``--without-anchors``: the service as before the fix, for comparison).
 
 ``pureacl serve`` (in this process) with the oracle localizer taking ``--delay`` s per set (about the
 model's time on this machine) gets simulator drives replayed at ``--rate`` x real time, so most camera
@@ -65,7 +66,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=3.0)
     ap.add_argument("--delay", type=float, default=0.1)
     ap.add_argument("--drives", type=int, default=4)
+    ap.add_argument("--without-anchors", action="store_true", help="no frames at GPS stamps (the old behaviour)")
     args = ap.parse_args(argv)
+    if args.without_anchors:
+        from service.core import VehicleProcessor
+
+        VehicleProcessor._anchor_gps = lambda self, stamp: None  # this benchmark process only
     logs = data_dir() / "sim_front" / "logs"
     drives = sorted(p.parent for p in logs.glob("*/DONE"))[:args.drives]
     total: Counter = Counter()
