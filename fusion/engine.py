@@ -7,6 +7,11 @@ GPS fixes are ``PoseTranslationPrior2D`` on the nearest frame. Every absolute me
 gated (squared Mahalanobis distance of its innovation against the predicted marginal,
 chi-square threshold) and, once accepted, enters with a robust kernel.
 
+Sensor errors are states (``states``): per frame, the odometry's speed-scale error and gyro bias
+(``C(k)``, random walk) and a Gauss-Markov GPS bias per receiver (``B_r(k)``); see docs/CONTRACTS.md.
+Odometry is velocity (``add_odometry``, held at most ``odometry.max_hold_s``, then a motion model whose
+covariance grows with the gap) or poses (``add_odometry_pose``: relative motion only).
+
 Start-up: frames are dead-reckoned until either PureACL results agree with each other or GPS
 fixes span ``startup.min_span_m`` (yaw from a 2-D Procrustes fit of GPS to dead reckoning).
 Kidnapping: ``kidnap.consecutive`` gate rejections in a row spanning ``kidnap.min_time_s``

@@ -4,10 +4,11 @@ Built-in GTSAM factors wherever one exists; two small ``CustomFactor`` s for the
 states (odometry with its error state, biased GPS), each checked against numerical derivatives in
 tests/fusion (the Gauss-Markov bias step is linear: a built-in ``JacobianFactor``).
 
-GPS is a :class:`gtsam.PoseTranslationPrior2D`: its residual is ``t - t_gps`` in **world**
-(ENU) axes, so the ENU covariance of the receiver enters unchanged. A Python
-``CustomFactor`` would do the same maths but takes the GIL on every linearisation and
-measured about 5x slower per update, so the built-in is used.
+Without a bias state GPS is a :class:`gtsam.PoseTranslationPrior2D`: its residual is ``t - t_gps``
+in **world** (ENU) axes, so the ENU covariance of the receiver enters unchanged (a Python
+``CustomFactor`` doing the same maths takes the GIL on every linearisation and measured about 5x
+slower per update). With the Gauss-Markov bias state (the default) no built-in factor exists for
+``t + b - t_gps``, hence :func:`gps_bias_factor`.
 """
 
 from __future__ import annotations
