@@ -83,3 +83,27 @@ def test_state_jacobian_predicts_corrected_odometry():
     assert err(c) < 2e-3 and err(c / 2) < 0.3 * err(c)            # second order: v / (1 + s) vs v (1 - s)
     assert J[0, 0] == pytest.approx(-sum(s.v for s in samples) * 0.02, rel=0.02)     # d(distance)/ds
     assert J[2, 1] == pytest.approx(-0.2, rel=1e-3)                                  # d(yaw)/db = -dt
+
+
+def test_engine_estimates_the_injected_sensor_errors(tmp_path):
+    """Odometry 3 % too fast with a 0.004 rad/s gyro bias, GPS with a slowly varying bias: with PureACL
+    fixes the states recover all three (the GPS bias against the mean GPS error of the last 10 s)."""
+    from fusion.drift import _events, _feed, drift_conf, simulate_visual
+    from fusion.drive import read_drive
+    from fusion.engine import FusionEngine
+    from fusion.synthetic import write_synthetic_drive
+
+    drive = read_drive(write_synthetic_drive(tmp_path, conf={"duration_s": 30.0, "seed": 9, "odom_scale": 0.03,
+                                                             "gyro_bias": 0.004, "gps_bias_sigma": 2.0}))
+    eng = FusionEngine(None, drive.origin)
+    for e in _events(drive, simulate_visual(drive, drift_conf["visual"]), 0.0):
+        _feed(eng, e[3], e[4])
+    k = eng.latest()[0]
+    s, b = eng.backend.estimate_point(F.odom_state_key(k))
+    assert s == pytest.approx(0.03, abs=0.006) and b == pytest.approx(0.004, abs=0.0015)
+    recent = drive.gps[drive.gps[:, 0] > drive.gt_stamp[-1] - 10.0]
+    enu = drive.origin.to_enu(recent[:, 1], recent[:, 2])[:, :2]
+    truth = np.stack([np.interp(recent[:, 0], drive.gt_stamp, drive.gt_pose[:, j]) for j in range(2)], 1)
+    mean_err = (enu - truth).mean(0)
+    assert np.linalg.norm(mean_err) > 0.5                                   # there is a bias to find
+    assert np.linalg.norm(eng.backend.estimate_point(F.gps_bias_key(k)) - mean_err) < 1.0
