@@ -143,4 +143,4 @@ def _align(fixes: list[_Fix]) -> tuple[float, np.ndarray, float, float, np.ndarr
         return None
     c, s = math.cos(theta), math.sin(theta)
     t = pm - np.array([[c, -s], [s, c]]) @ qm
-    return theta, t, var_theta, var / len(fixes), qm
+    return theta, t, var_theta, var, qm  # GPS errors are correlated in time (a slow bias): no 1/n
