@@ -427,9 +427,10 @@ class FusionEngine:
                                            [st["scale_rw"], st["gyro_bias_rw"]], dt))
             kinds.append("state")
         for r in range(len(self._receivers)):
-            graph.add(F.gauss_markov_factor(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
-                                            st["gps_bias_sigma"], st["gps_bias_tau_s"]))
-            kinds.append("state")
+            for f in F.gauss_markov_factors(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
+                                            st["gps_bias_sigma"], st["gps_bias_tau_s"]):
+                graph.add(f)
+                kinds.append("state")
         return graph, kinds
 
     def _link_values(self, k: int, values: gtsam.Values, prev: gtsam.Pose2, c: np.ndarray | None,

@@ -2,7 +2,7 @@
 
 Built-in GTSAM factors wherever one exists; two small ``CustomFactor`` s for the sensor-error
 states (odometry with its error state, biased GPS), each checked against numerical derivatives in
-tests/fusion (the Gauss-Markov bias step is linear: a built-in ``JacobianFactor``).
+tests/fusion (the Gauss-Markov bias steps are built-in ``BetweenFactorPoint2`` + ``PriorFactorPoint2``).
 
 Without a bias state GPS is a :class:`gtsam.PoseTranslationPrior2D`: its residual is ``t - t_gps``
 in **world** (ENU) axes, so the ENU covariance of the receiver enters unchanged (a Python
@@ -26,7 +26,7 @@ from .adapter import cov_map_to_body, frame_key
 __all__ = [
     "robust_noise", "visual_factor", "gps_factor", "between_factor", "prior_factor", "OdomSample",
     "integrate_odometry", "visual_innovation", "gps_innovation", "Ad_inv", "PoseOdomSample", "pose_increment_cov",
-    "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factor",
+    "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factors",
     "gps_bias_factor", "point_prior", "random_walk_factor",
 ]
 
@@ -339,17 +339,20 @@ def _odom_state_error(unit: gtsam.BetweenFactorPose2, J: np.ndarray, this: gtsam
     return -b - J @ c
 
 
-def gauss_markov_factor(key_i: int, key_j: int, dt: float, sigma: float, tau: float) -> gtsam.LinearContainerFactor:
-    """First-order Gauss-Markov step ``b_j = a b_i + w``, ``a = exp(-dt / tau)``, ``w ~ N(0, sigma² (1 - a²) I)``:
-    ``e = b_j - a b_i``. Linear in the two Point2 states, so it is GTSAM's built-in ``JacobianFactor``
-    (``-a I``, ``I``) in a ``LinearContainerFactor`` linearised at zero (exact for a vector space)."""
-    a = float(np.exp(-dt / tau))
-    noise = gtsam.noiseModel.Isotropic.Sigma(2, max(sigma * np.sqrt(1 - a * a), 1e-9))
-    lin = gtsam.Values()
-    lin.insert(key_i, np.zeros(2))
-    lin.insert(key_j, np.zeros(2))
-    jf = gtsam.JacobianFactor(key_i, -a * np.eye(2), key_j, np.eye(2), np.zeros(2), noise)
-    return gtsam.LinearContainerFactor(jf, lin)
+def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: float
+                         ) -> tuple[gtsam.BetweenFactorPoint2, gtsam.PriorFactorPoint2]:
+    """A first-order Gauss-Markov bias (std ``sigma``, correlation time ``tau``) over one step ``dt``, from two
+    built-in factors: a random walk ``b_j - b_i`` of diffusion ``D = 2 sigma² / tau`` (variance ``D dt``) and a
+    weak zero prior on ``b_j`` of variance ``sigma² tau / (2 dt)`` (information rate ``r = 2 / (tau sigma²)``),
+    which pulls the bias back to zero. The filtered (newest) bias then has the process's stationary variance:
+    ``P = sqrt(D / r) = sigma²`` (Kalman-Bucy steady state). The exact discrete step ``b_j = a b_i + w`` as a
+    linear factor measured 3x slower per update in the fixed-lag smoother and gave the same NEES on the
+    KITTI OXTS case (docs/RESULTS.md)."""
+    rw = gtsam.BetweenFactorPoint2(key_i, key_j, np.zeros(2),
+                                   gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(2.0 * dt / tau)))
+    pull = gtsam.PriorFactorPoint2(key_j, np.zeros(2),
+                                   gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(tau / (2.0 * max(dt, 1e-6)))))
+    return rw, pull
 
 
 def gps_bias_factor(index: int, receiver: int, p_enu: np.ndarray, cov_enu: np.ndarray, kernel: str | None,

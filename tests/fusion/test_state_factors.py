@@ -51,14 +51,18 @@ def test_odometry_state_factor_jacobians():
 
 
 def test_gauss_markov_and_gps_bias_factor_jacobians():
-    entries = [(F.gps_bias_key(0), np.array([0.3, -1.0])), (F.gps_bias_key(1), np.array([0.5, -0.8]))]
-    gm = F.gauss_markov_factor(F.gps_bias_key(0), F.gps_bias_key(1), 10.0, 1.0, 20.0)
-    a = np.exp(-0.5)
-    sigma = np.sqrt(1 - a * a)          # the step's noise: sigma_b² (1 - a²)
-    # a linear (built-in JacobianFactor) factor: 0.5 |e / sigma|² with e = b_j - a b_i
-    e = entries[1][1] - a * entries[0][1]
-    assert gm.error(_values(entries)) == pytest.approx(0.5 * np.sum((e / sigma) ** 2), rel=1e-9)
-    assert np.allclose(_analytic(gm, entries) * sigma, np.hstack([-a * np.eye(2), np.eye(2)]), atol=1e-9)
+    # Gauss-Markov step from built-ins: random walk + weak pull to zero; the newest bias of a long chain
+    # has the stationary variance sigma² (batch marginal of the last of 3000 steps of 0.1 s, tau 20 s)
+    sigma, tau, dt = 1.5, 20.0, 0.1
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(F.point_prior(F.gps_bias_key(0), [sigma, sigma]))
+    v.insert(F.gps_bias_key(0), np.zeros(2))
+    for i in range(1, 3000):
+        for f in F.gauss_markov_factors(F.gps_bias_key(i - 1), F.gps_bias_key(i), dt, sigma, tau):
+            g.add(f)
+        v.insert(F.gps_bias_key(i), np.zeros(2))
+    P = gtsam.Marginals(g, v).marginalCovariance(F.gps_bias_key(2999))
+    assert np.allclose(P, sigma**2 * np.eye(2), rtol=0.03)
     g = F.gps_bias_factor(0, 0, np.array([2.0, 0.5]), np.eye(2), None, 0.0)
     entries = [(frame_key(0), gtsam.Pose2(3.0, -1.0, 0.8)), (F.gps_bias_key(0), np.array([0.4, -0.2]))]
     assert np.allclose(_analytic(g, entries), _numerical(g, entries), atol=1e-7)
