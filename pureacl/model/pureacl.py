@@ -57,7 +57,7 @@ class PureACL(nn.Module):
                       # level; the LM starts in its best basin, its landscape feeds the covariance
                       "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.5, "yaw_deg": 15.0,
                                 "yaw_step_deg": 3.0, "sep_m": 2.0, "sep_deg": 5.0, "temperature": 0.05,
-                                "max_points": 128}},
+                                "max_points": 128, "level": 0}},  # level: 0 coarsest ... 2 finest
         # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
         # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
         "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0,
@@ -196,7 +196,8 @@ class PureACL(nn.Module):
         iters = o["train_iterations"] if self.training else o["iterations"]
         T, T_levels = T_init.data, []
         its = torch.zeros(B, dtype=torch.long, device=images.device)
-        basin = self.basin(problems[0], T, st) if o["basin"]["enabled"] and not self.training else None
+        basin = self.basin(problems[o["basin"]["level"]], T, st) if o["basin"]["enabled"] and not self.training \
+            else None
         if basin is not None:
             T = basin.T_best
         for i, prob in enumerate(problems):

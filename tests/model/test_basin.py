@@ -87,3 +87,25 @@ def test_model_basin_option_and_inlier_features(build):
     # the basin's spread is added to the LM's covariance with the calibrated weight
     extra = pred["cov_map"] - 2.0 * pred["basin"].cov.to(pred["cov_map"])
     assert bool(torch.isfinite(extra).all())
+
+
+def test_basin_level_option_searches_the_chosen_level(build, monkeypatch):
+    import pureacl.model.pureacl as mp
+
+    seen = []
+    real = mp.basin_search
+
+    def spy(problem, *a, **k):
+        seen.append(problem.sat.maps.shape[-1])
+        return real(problem, *a, **k)
+
+    monkeypatch.setattr(mp, "basin_search", spy)
+    conf = {"backbone": {"encoder_channels": [8, 8, 16, 16]}, "keypoints": {"num_per_camera": 64},
+            "optimizer": {"basin": {"enabled": True, "xy_m": 1.5, "xy_step_m": 1.5, "yaw_deg": 3.0,
+                                    "yaw_step_deg": 3.0}}}
+    b = build.make_batch(seed=5)
+    for level in (0, 1):
+        conf["optimizer"]["basin"]["level"] = level
+        with torch.no_grad():
+            PureACL(conf).eval()(b)
+    assert seen[0] < seen[1]  # level 1 is finer than level 0 (the coarsest)
