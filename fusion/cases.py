@@ -8,7 +8,6 @@ trajectory, camera frame) converted to the planar vehicle body frame.
 
 from __future__ import annotations
 
-import csv
 import json
 from pathlib import Path
 
@@ -16,6 +15,8 @@ import gtsam
 import numpy as np
 
 from pureacl.geometry import GeoOrigin
+
+from .synthetic import write_rows
 
 __all__ = ["kitti_case_conf", "write_kitti_oxts_drive", "read_oxts_truth", "read_kitti_odometry",
            "camera_to_body_planar", "gauss_markov"]
@@ -74,7 +75,7 @@ def write_kitti_oxts_drive(sample_dir: str | Path, root: str | Path, conf: dict 
     out = Path(root) / "logs" / name
     out.mkdir(parents=True, exist_ok=True)
     lat, lon, _ = origin.from_enu(pose[:, 0], pose[:, 1], 0.0)
-    _write(out / "gt.csv", ["stamp", "frame", "x", "y", "yaw", "lat", "lon"],
+    write_rows(out / "gt.csv", ["stamp", "frame", "x", "y", "yaw", "lat", "lon"],
            [[t[k], k, *pose[k], lat[k], lon[k]] for k in range(len(t))])
     bias = np.radians(conf["gyro_bias_deg_s"])
     rows = []
@@ -85,14 +86,14 @@ def write_kitti_oxts_drive(sample_dir: str | Path, root: str | Path, conf: dict 
             v = xi[0] * (1 + conf["odom_scale"]) + rng.normal(0, conf["sigma_v"])
             w = xi[2] + bias + rng.normal(0, conf["sigma_w"])
             rows.append([t[k] + j * dt / conf["odom_per_frame"], v, w, conf["sigma_v"] ** 2, conf["sigma_w"] ** 2])
-    _write(out / "odom.csv", ["stamp", "v", "yaw_rate", "var_v", "var_yaw_rate"], rows)
+    write_rows(out / "odom.csv", ["stamp", "v", "yaw_rate", "var_v", "var_yaw_rate"], rows)
     t_gps = np.arange(0.03, t[-1], 1.0 / conf["gps_hz"])
     b = gauss_markov(len(t_gps), 1.0 / conf["gps_hz"], conf["gps_bias_sigma"], conf["gps_bias_tau_s"], rng)
     e = np.interp(t_gps, t, pose[:, 0]) + b[:, 0] + rng.normal(0, conf["gps_sigma"], len(t_gps))
     n = np.interp(t_gps, t, pose[:, 1]) + b[:, 1] + rng.normal(0, conf["gps_sigma"], len(t_gps))
     glat, glon, galt = origin.from_enu(e, n, 0.0)
     s2 = conf["gps_sigma"] ** 2
-    _write(out / "gps.csv", ["stamp", "lat", "lon", "alt", "cov_ee", "cov_en", "cov_nn"],
+    write_rows(out / "gps.csv", ["stamp", "lat", "lon", "alt", "cov_ee", "cov_en", "cov_nn"],
            [[ti, la, lo, al, s2, 0.0, s2] for ti, la, lo, al in zip(t_gps, glat, glon, galt)])
     meta = {"origin": origin.to_dict(), "rate_hz": 10.0, "epoch": 0.0, "case": conf, "source": str(drive.name),
             "rig": "none", "cameras": [], "tiles": None}
@@ -118,11 +119,3 @@ def read_kitti_odometry(path: str | Path) -> np.ndarray:
     """A KITTI odometry pose file (one 3x4 row-major ``T_cam0_to_world`` per line) -> planar body poses [N, 3]."""
     a = np.loadtxt(path, ndmin=2).reshape(-1, 3, 4)
     return camera_to_body_planar(a)
-
-
-def _write(path: Path, header: list[str], rows) -> None:
-    with open(path, "w", newline="") as f:
-        wr = csv.writer(f)
-        wr.writerow(header)
-        for r in rows:
-            wr.writerow([f"{x:.10f}" if isinstance(x, float) else x for x in r])

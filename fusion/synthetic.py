@@ -69,12 +69,12 @@ def write_synthetic_drive(root: str | Path, name: str = "synth_0000", conf: dict
     frames = np.arange(0, len(t), step)
     lat, lon, _ = origin.from_enu(pose[frames, 0], pose[frames, 1], 0.0)
     wrap = (pose[:, 2] + np.pi) % (2 * np.pi) - np.pi
-    _write(out / "gt.csv", ["stamp", "frame", "x", "y", "yaw", "lat", "lon"],
+    write_rows(out / "gt.csv", ["stamp", "frame", "x", "y", "yaw", "lat", "lon"],
            [[ep + t[i], k, pose[i, 0], pose[i, 1], wrap[i], la, lo]
             for k, (i, la, lo) in enumerate(zip(frames, lat, lon))])
     v_m = v * (1 + conf["odom_scale"]) + rng.normal(0, conf["sigma_v"], len(t))
     w_m = w + conf["gyro_bias"] + rng.normal(0, conf["sigma_w"], len(t))
-    _write(out / "odom.csv", ["stamp", "v", "yaw_rate", "var_v", "var_yaw_rate"],
+    write_rows(out / "odom.csv", ["stamp", "v", "yaw_rate", "var_v", "var_yaw_rate"],
            [[ep + t[i], v_m[i], w_m[i], conf["sigma_v"] ** 2, conf["sigma_w"] ** 2] for i in range(len(t))])
     _write_gps(out, t, pose, origin, conf, rng)
     meta = {"origin": origin.to_dict(), "rate_hz": conf["rate_hz"], "epoch": ep, "noise": conf,
@@ -92,11 +92,12 @@ def _write_gps(out: Path, t, pose, origin: GeoOrigin, conf: dict, rng) -> None:
     n = y + bias[:, 1] + rng.normal(0, conf["gps_sigma"], len(t_gps))
     lat, lon, alt = origin.from_enu(e, n, 0.0)
     s2 = conf["gps_sigma"] ** 2
-    _write(out / "gps.csv", ["stamp", "lat", "lon", "alt", "cov_ee", "cov_en", "cov_nn"],
+    write_rows(out / "gps.csv", ["stamp", "lat", "lon", "alt", "cov_ee", "cov_en", "cov_nn"],
            [[conf["epoch"] + ti, la, lo, al, s2, 0.0, s2] for ti, la, lo, al in zip(t_gps, lat, lon, alt)])
 
 
-def _write(path: Path, header: list[str], rows) -> None:
+def write_rows(path: Path, header: list[str], rows) -> None:
+    """A drive CSV: the header, then the rows (floats with 10 decimals)."""
     with open(path, "w", newline="") as f:
         wr = csv.writer(f)
         wr.writerow(header)
