@@ -10,7 +10,6 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-import torch
 
 from pureacl import model as pmodel
 from pureacl.data.tiles import MapCoverageError
@@ -48,19 +47,3 @@ def patch_geometry(localizer_conf: dict, rig_kind: str) -> tuple[int, float]:
     the resolution the checkpoint (or the rig's shipped weights) was trained at."""
     return pmodel.patch_for(localizer_conf.get("checkpoint"), rig_kind, localizer_conf.get("sat_size"),
                             localizer_conf.get("sat_mpp"))
-
-
-def build_model_localizer(setup, conf: dict) -> ModelLocalizer:
-    """PureACL (``localizer.checkpoint`` or the shipped weights for the rig) + the vehicle's tiles."""
-    from pureacl.data.tiles import TileSource
-
-    lc = conf["localizer"]
-    if lc["threads"]:
-        torch.set_num_threads(int(lc["threads"]))
-    if setup.tiles is None or setup.zoom is None:
-        raise ValueError("no satellite tile folder/zoom for the vehicle: set tiles.folder/tiles.zoom or calibration")
-    rig_kind = pmodel.rig_for(len(setup.rig.names))
-    size, mpp = patch_geometry(lc, rig_kind)
-    frame = FrameLocalizer.from_checkpoint(lc["checkpoint"], setup.rig, TileSource(setup.tiles, setup.zoom),
-                                           setup.origin, size, mpp, lc["device"])
-    return ModelLocalizer(frame)

@@ -134,10 +134,14 @@ class TownAssets:
             time = S.make_time(rng, season)
             prims = self.town.static + parked_cars(self.town, time_seed, occupancy)
             shadows = S.shadow_raster(self.town, prims, time)
-            albedo = S.ground_albedo(self.town, time, shadows, time_seed)
+            albedo = self.albedo(time, shadows, season, time_seed)
             self.scenes = {k: v for k, v in self.scenes.items() if k[1] == 0}  # keep the satellite scene only
             self.scenes[key] = Scene(self.town, albedo, time, prims)
         return self.scenes[key]
+
+    def albedo(self, time, shadows: np.ndarray, season: str, time_seed: int) -> np.ndarray:
+        """The ground's albedo raster of one scene (procedural towns: painted materials)."""
+        return S.ground_albedo(self.town, time, shadows, time_seed)
 
     def satellite(self) -> tuple[np.ndarray, OrthoCamera]:
         """The degraded satellite image of the town at the tile resolution and its camera (town ENU)."""

@@ -73,11 +73,7 @@ def make_photo_figure(root: str | Path, out: str | Path) -> Path:
     fig.tight_layout(rect=(0, 0.02, 1, 1))
     fig.text(0.01, 0.005, "Derived from the imagery credited under each view; as a derivative of CC BY-SA 4.0 "
              "imagery (SpaceNet) this figure is shared under CC BY-SA 4.0.", fontsize=6)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return _save(fig, out, 120)
 
 
 def make_photo_surround_figure(root: str | Path, out: str | Path, per_split: int = 1) -> Path:
@@ -121,11 +117,7 @@ def make_photo_surround_figure(root: str | Path, out: str | Path, per_split: int
         fig.text(box.x0, box.y0 - 0.01, text, fontsize=6, va="top")
     fig.text(0.01, 0.005, "Derived from the imagery credited under each row; shared under the licence of that "
              "imagery (CC BY 4.0 / public domain; CC BY-SA 4.0 for SpaceNet rows).", fontsize=6)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return _save(fig, out, 110)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -140,3 +132,12 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+def _save(fig, out, dpi: int) -> Path:
+    """Write the figure as a PNG (creating folders), close it, return the path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out

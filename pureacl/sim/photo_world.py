@@ -29,7 +29,7 @@ from .photo import PLACES, PhotoRaster, drivable, read_photo, to_town_grid
 from .raycast import GroundRenderer, RenderOutput
 from .render import Scene, jpeg
 from .roads import Road, RoadNetwork, arclength, polyline_normals, resample
-from .town import ASPHALT, FACADES, GRASS, Town, _Occupancy, _Painter, _tree, parked_cars, rect
+from .town import ASPHALT, FACADES, GRASS, Town, _Occupancy, _Painter, _tree, rect
 
 ROADS_DIR = Path(__file__).resolve().parent / "roads_geojson"
 OCC_MPP = 0.5  # occupancy grid of the object placement (town._Occupancy.RES)
@@ -362,17 +362,9 @@ class PhotoAssets(TownAssets):
                 "gamma": rng.uniform(1 - c["drive_gamma"], 1 + c["drive_gamma"]), "season": season,
                 "shadow": 0.5}
 
-    def scene(self, season: str, time_seed: int, occupancy: float) -> Scene:
-        key = (season, time_seed)
-        if key not in self.scenes:
-            rng = np.random.default_rng([self.seed, 11, time_seed])
-            time = S.make_time(rng, season)
-            prims = self.town.static + parked_cars(self.town, time_seed, occupancy)
-            shadows = S.shadow_raster(self.town, prims, time)
-            albedo = photo_albedo(self.raster, self.veg, time, self._look(time_seed, season), shadows)
-            self.scenes = {k: v for k, v in self.scenes.items() if k[1] == 0}
-            self.scenes[key] = Scene(self.town, albedo, time, prims)
-        return self.scenes[key]
+    def albedo(self, time, shadows: np.ndarray, season: str, time_seed: int) -> np.ndarray:
+        """The orthophoto under this scene's look and shadows (the rest of :meth:`TownAssets.scene`)."""
+        return photo_albedo(self.raster, self.veg, time, self._look(time_seed, season), shadows)
 
     def motion(self, spec: DriveSpec) -> Trajectory:
         """50-Hz ground truth of a drive on the ego roads, every frame where the patch fits."""
