@@ -19,6 +19,7 @@ import torch
 import torch.nn.functional as F
 
 from ..geometry import J_project_ground_to_sat, OrthoCamera, Pose2, body_to_plane, wrap_angle
+from . import lm_fast
 from .keypoints import sample_maps
 
 DIAG_EPS = 1e-9
@@ -56,8 +57,15 @@ def central_gradients(feat: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def make_sat_level(feat: torch.Tensor, V: torch.Tensor, O: torch.Tensor, camera: OrthoCamera,
-                   grad_mode: str = "central") -> SatLevel:
-    """Stack the satellite maps once per level (``feat [B, D, h, w]``, ``V``/``O`` ``[B, h, w]``)."""
+                   grad_mode: str = "central", backend: str = "auto") -> SatLevel:
+    """Stack the satellite maps once per level (``feat [B, D, h, w]``, ``V``/``O`` ``[B, h, w]``).
+
+    Without gradient recording and with the kernels of :mod:`.lm_fast` (``backend``, as
+    :attr:`LMSettings.backend`), the ``central`` maps are built in one pass in channels-last
+    memory, the layout the kernels read (same values; a strided view for PyTorch code)."""
+    mod = lm_fast.kernels_for_maps(feat, backend) if grad_mode == "central" else None
+    if mod is not None:
+        return SatLevel(lm_fast.sat_maps(mod, feat, V, O), camera, feat.shape[1], grad_mode)
     parts = [feat]
     if grad_mode == "central":
         parts += list(central_gradients(feat))
@@ -294,6 +302,8 @@ class LMSettings:
     early_stop: bool = False
     tol_translation: float = 1e-4  # metres
     tol_yaw: float = 1e-5  # radians
+    # inference without gradients: auto | cpp | torch (the fused C++ kernels of lm_fast or this module)
+    backend: str = "auto"
 
 
 def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam: torch.Tensor | float,
@@ -303,11 +313,15 @@ def optimize_level(problem: LevelProblem, T: torch.Tensor, iterations: int, lam:
 
     A sample takes no step where its factorisation fails or it has fewer than ``min_points``
     points; with ``st.early_stop`` a sample stops once its step is below tolerance (or fails),
-    and the loop ends when all have stopped.
+    and the loop ends when all have stopped. Without gradient recording and without ``hook``
+    the whole loop is one call of the fused kernel (:mod:`pureacl.model.lm_fast`, ``st.backend``).
 
     Returns:
         poses ``[B, 3]``, iterations taken ``[B]`` and converged ``[B]`` (a step below tolerance).
     """
+    mod = lm_fast.kernels_for(problem, st) if hook is None else None
+    if mod is not None:
+        return lm_fast.optimize_level(mod, problem, T, iterations, lam, st)
     B = T.shape[0]
     active = torch.ones(B, dtype=torch.bool, device=T.device)
     converged = torch.zeros_like(active)
@@ -360,21 +374,26 @@ def covariance(problem: LevelProblem, T: torch.Tensor, st: LMSettings
     Returns:
         ``cov_map [B, 3, 3]`` (x, y, yaw in the map frame), cost ``[B]``, number of points ``[B]``.
     """
-    r, J, w = residuals(problem, T)
-    s2 = (r**2).sum(-1)
-    rho, drho = robust_cost(s2, st.robust, st.robust_scale)
-    W = w * drho
-    _, H = normal_equations(r, J, W)
-    n = (w > 0).sum(-1)
-    dof = (n * r.shape[-1] - 3).clamp(min=1)
-    scale = (W * s2).sum(-1) / dof
+    mod = lm_fast.kernels_for(problem, st)
+    if mod is not None:
+        H, _, Ws2, wrho, n = lm_fast.system(mod, problem, T, st)
+    else:
+        r, J, w = residuals(problem, T)
+        s2 = (r**2).sum(-1)
+        rho, drho = robust_cost(s2, st.robust, st.robust_scale)
+        W = w * drho
+        _, H = normal_equations(r, J, W)
+        n = (w > 0).sum(-1)
+        Ws2, wrho = (W * s2).sum(-1), (w * rho).sum(-1)
+    dof = (n * problem.sat.dim - 3).clamp(min=1)
+    scale = Ws2 / dof
     eye = torch.eye(3, dtype=H.dtype, device=H.device)
     L, info = torch.linalg.cholesky_ex(H + DIAG_EPS * eye)
     bad = (info != 0) | (n < st.min_points)
     L = torch.where(bad[:, None, None], eye.expand_as(H), L)
     cov = torch.cholesky_inverse(L) * scale[:, None, None]
     cov = torch.where(bad[:, None, None], torch.diag_embed(torch.full_like(cov[..., 0], float("inf"))), cov)
-    cost = (w * rho).sum(-1) / n.clamp(min=1)
+    cost = wrho / n.clamp(min=1)
     return cov, cost, n
 
 
@@ -429,7 +448,10 @@ def pose_grid(T_init: torch.Tensor, xy_m: float, xy_step_m: float, yaw_rad: floa
 
 def grid_costs(problem: LevelProblem, poses: torch.Tensor, st: LMSettings) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean weighted robust cost ``[B, G]`` (as :func:`evaluate_cost`) and point counts ``[B, G]``
-    at ``poses [B, G, 3]``, in one batched lookup."""
+    at ``poses [B, G, 3]``, in one batched lookup (one kernel call without gradients, :mod:`.lm_fast`)."""
+    mod = lm_fast.kernels_for(problem, st, lm=False)
+    if mod is not None:
+        return lm_fast.grid_costs(mod, problem, poses, st)
     B, G, _ = poses.shape
     P = problem.p3D_body.shape[1]
     sat, D = problem.sat, problem.sat.dim

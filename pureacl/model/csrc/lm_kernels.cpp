@@ -1,0 +1,477 @@
+// Fused CPU kernels of the inference LM (pureacl/model/lm_fast.py): one call runs a whole level.
+//
+// The maths is that of pureacl/model/optimizer.py (make_sat_level, ReducedSystem, lm_solve,
+// optimize_level, covariance, grid_costs) with grad_mode='central': the residual of point p is
+// r_p = F_sat(u_p, v_p) - f_p (D channels), sampled bilinearly with zero padding as
+// grid_sample(align_corners=True); J_r_T = a [G_u, -G_v, -G_u dN - G_v dE] with a = 1/mpp and
+// (dE, dN) the point's map offset from the body origin. The satellite maps are read
+// channels-last ([h, w, C]: one corner's channels are contiguous), samples are taken in the
+// input dtype and the sums over channels and points are accumulated in double; poses are stored
+// in the input dtype after every step, as in the PyTorch loop.
+#include <torch/extension.h>
+
+#include <ATen/Parallel.h>
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+namespace {
+
+constexpr double kDiagEps = 1e-9;  // optimizer.DIAG_EPS
+
+struct Robust {
+  int kind;  // 0 l2, 1 cauchy, 2 huber
+  double scale, c2;
+  Robust(int64_t k, double s) : kind(static_cast<int>(k)), scale(s), c2(s * s) {}
+  // rho(s) and rho'(s) of a squared residual norm s (optimizer.robust_cost), in s's precision
+  template <typename T>
+  inline void eval(T s, T& rho, T& drho) const {
+    const T c2t = static_cast<T>(c2), st = static_cast<T>(scale);
+    if (kind == 0) {
+      rho = s;
+      drho = T(1);
+    } else if (kind == 1) {
+      rho = c2t * std::log1p(s / c2t);
+      drho = T(1) / (T(1) + s / c2t);
+    } else {
+      const T rs = std::sqrt(s > T(1e-12) ? s : T(1e-12));
+      const bool in = s <= c2t;
+      rho = in ? s : T(2) * st * rs - c2t;
+      drho = in ? T(1) : st / rs;
+    }
+  }
+};
+
+// log1p(x) for x >= 0 in double, branch-free so that loops over points vectorize (std::log1p
+// does not): 1 + x = 2^k m with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh((m - 1) / (m + 1))
+// by its series (|z| < 0.172, 11 terms: below 1e-17), and the rounding of 1 + x corrected to
+// first order. Within a few ulp of std::log1p; inf at inf, NaN at NaN.
+#pragma omp declare simd notinbranch
+inline double log1p_pos(double x) {
+  const double y = 1.0 + x;
+  uint64_t bits;
+  std::memcpy(&bits, &y, sizeof bits);
+  const uint64_t k = (bits - 0x3fe6a09e667f3bcdULL) >> 52;  // 0x3fe6a09e667f3bcd: sqrt(1/2)
+  const uint64_t mbits = bits - (k << 52);
+  double m;
+  std::memcpy(&m, &mbits, sizeof m);
+  const double z = (m - 1.0) / (m + 1.0), z2 = z * z;
+  double p = 1.0 / 21;
+  p = p * z2 + 1.0 / 19;
+  p = p * z2 + 1.0 / 17;
+  p = p * z2 + 1.0 / 15;
+  p = p * z2 + 1.0 / 13;
+  p = p * z2 + 1.0 / 11;
+  p = p * z2 + 1.0 / 9;
+  p = p * z2 + 1.0 / 7;
+  p = p * z2 + 1.0 / 5;
+  p = p * z2 + 1.0 / 3;
+  p = p * z2 + 1.0;
+  const uint64_t kbits = k | 0x4330000000000000ULL;  // k + 2^52 as a double (k < 2^11): no int conversion
+  double kd;
+  std::memcpy(&kd, &kbits, sizeof kd);
+  kd -= 4503599627370496.0;
+  const double out = kd * 0.6931471805599453094 + 2.0 * z * p + (x - (y - 1.0)) / y;
+  return x == std::numeric_limits<double>::infinity() ? x : out;
+}
+
+// One sample's satellite level (channels-last) and points (raw pointers into contiguous tensors).
+template <typename scalar_t>
+struct View {
+  const scalar_t* maps;  // [h, w, C]
+  int64_t C, h, w, D;
+  const scalar_t* p3D;  // [P, 3] body FRD
+  const scalar_t* f;    // [P, D]
+  const scalar_t* wg;   // [P] ground weight times validity
+  int64_t P;
+  double cu, cv, e0, n0, a;  // principal point, map origin, 1 / mpp
+};
+
+// maps [B, C, h, w] in channels-last memory (a copy where they are not)
+torch::Tensor channels_last(const torch::Tensor& maps) {
+  return maps.is_contiguous(at::MemoryFormat::ChannelsLast) ? maps
+                                                             : maps.contiguous(at::MemoryFormat::ChannelsLast);
+}
+
+template <typename scalar_t>
+View<scalar_t> view_of(const torch::Tensor& maps_cl, const torch::Tensor& p3D, const torch::Tensor& f,
+                       const torch::Tensor& wg, const torch::Tensor& cam, int64_t D, int64_t b) {
+  View<scalar_t> v;
+  const int64_t C = maps_cl.size(1), h = maps_cl.size(2), w = maps_cl.size(3), P = p3D.size(1);
+  v.maps = maps_cl.data_ptr<scalar_t>() + b * C * h * w;
+  v.C = C;
+  v.h = h;
+  v.w = w;
+  v.D = D;
+  v.p3D = p3D.data_ptr<scalar_t>() + b * P * 3;
+  v.f = f.data_ptr<scalar_t>() + b * P * D;
+  v.wg = wg.data_ptr<scalar_t>() + b * P;
+  v.P = P;
+  const scalar_t* c = cam.data_ptr<scalar_t>() + b * 7;  // w, h, mpp, cu, cv, e0, n0
+  v.a = 1.0 / static_cast<double>(c[2]);
+  v.cu = c[3];
+  v.cv = c[4];
+  v.e0 = c[5];
+  v.n0 = c[6];
+  return v;
+}
+
+// Bilinear samples (zero padding, align_corners=True) at pixel (u, v) of channels [0, nc) into
+// out[0, nc) and of the last channel into out[nc]; false (and nothing written) where no corner
+// lies in the map.
+template <typename scalar_t>
+inline bool sample(const View<scalar_t>& m, double u, double v, const int64_t nc, scalar_t* __restrict out) {
+  if (!(u > -1.0 && u < static_cast<double>(m.w) && v > -1.0 && v < static_cast<double>(m.h))) return false;
+  const double fu = std::floor(u), fv = std::floor(v);
+  const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
+  const double ax = u - fu, ay = v - fv;
+  const scalar_t* p[4];
+  scalar_t wt[4];
+  for (int k = 0; k < 4; ++k) {  // nw, ne, sw, se as grid_sample
+    const int64_t x = x0 + (k & 1), y = y0 + (k >> 1);
+    const bool in = x >= 0 && x < m.w && y >= 0 && y < m.h;
+    wt[k] = in ? static_cast<scalar_t>(((k & 1) ? ax : 1.0 - ax) * ((k >> 1) ? ay : 1.0 - ay)) : scalar_t(0);
+    p[k] = m.maps + (in ? y * m.w + x : 0) * m.C;
+  }
+  const scalar_t *p0 = p[0], *p1 = p[1], *p2 = p[2], *p3 = p[3];
+#pragma omp simd
+  for (int64_t c = 0; c < nc; ++c) out[c] = wt[0] * p0[c] + wt[1] * p1[c] + wt[2] * p2[c] + wt[3] * p3[c];
+  const int64_t l = m.C - 1;
+  out[nc] = wt[0] * p0[l] + wt[1] * p1[l] + wt[2] * p2[l] + wt[3] * p3[l];
+  return true;
+}
+
+// Sums at pose T of one sample: Hq (H / a^2, 6 upper entries 00 01 02 11 12 22), gq (g / a),
+// sum W s, sum w rho and the numbers of points with w != 0 (the LM's count) and w > 0 (covariance's).
+struct Sums {
+  double H[6] = {0, 0, 0, 0, 0, 0}, g[3] = {0, 0, 0}, Ws = 0, wrho = 0;
+  int64_t n = 0, npos = 0;
+};
+
+// DT: the channel count D known at compile time (0: m.D), which lets the compiler unroll
+template <int DT, bool Cov, typename scalar_t>
+Sums sums_at(const View<scalar_t>& m, const Robust& rob, double tx, double ty, double yaw,
+             std::vector<scalar_t>& buf) {
+  Sums S;
+  const int64_t D = DT > 0 ? DT : m.D;
+  buf.resize(3 * D + 1);
+  scalar_t* s = buf.data();
+  const double c = std::cos(yaw), sn = std::sin(yaw);
+  for (int64_t p = 0; p < m.P; ++p) {
+    const double wg = m.wg[p];
+    if (wg == 0.0) continue;
+    const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
+    const double dE = c * p0 + sn * p1, dN = sn * p0 - c * p1;
+    const double u = m.cu + (tx + dE - m.e0) * m.a, v = m.cv - (ty + dN - m.n0) * m.a;
+    if (!sample(m, u, v, 3 * D, s)) continue;
+    const double w = static_cast<double>(s[3 * D]) * wg;
+    if (w == 0.0) continue;
+    ++S.n;
+    S.npos += w > 0.0;
+    const scalar_t* __restrict f = m.f + p * D;
+    const scalar_t *gu = s + D, *gv = s + 2 * D;
+    // the per-point Gram matrix of (r, G_u, G_v) in the input precision (as the PyTorch path)
+    scalar_t rr = 0, ur = 0, vr = 0, uu = 0, uv = 0, vv = 0;
+#pragma omp simd reduction(+ : rr, ur, vr, uu, uv, vv)
+    for (int64_t d = 0; d < D; ++d) {
+      const scalar_t r = s[d] - f[d], a = gu[d], b = gv[d];
+      rr += r * r;
+      ur += a * r;
+      vr += b * r;
+      uu += a * a;
+      uv += a * b;
+      vv += b * b;
+    }
+    scalar_t rho_t, drho_t;
+    if (Cov) {
+      rob.eval(rr, rho_t, drho_t);
+    } else {  // the LM needs only rho'(s)
+      drho_t = rob.kind == 0 ? scalar_t(1) : rob.kind == 1 ? scalar_t(1) / (scalar_t(1) + rr / scalar_t(rob.c2))
+                                                           : (rob.eval(rr, rho_t, drho_t), drho_t);
+    }
+    const double W = w * static_cast<double>(drho_t);
+    if (Cov) {
+      S.Ws += W * static_cast<double>(rr);
+      S.wrho += w * static_cast<double>(rho_t);
+    }
+    // J / a = [gu, -gv, -gu dN - gv dE] per channel
+    S.H[0] += W * uu;
+    S.H[1] -= W * uv;
+    S.H[2] -= W * (uu * dN + uv * dE);
+    S.H[3] += W * vv;
+    S.H[4] += W * (uv * dN + vv * dE);
+    S.H[5] += W * (uu * dN * dN + 2.0 * uv * dE * dN + vv * dE * dE);
+    S.g[0] += W * ur;
+    S.g[1] -= W * vr;
+    S.g[2] -= W * (ur * dN + vr * dE);
+  }
+  return S;
+}
+
+// Solve the SPD 3x3 system A x = b (upper entries 00 01 02 11 12 22) by Cholesky, as
+// torch.linalg.cholesky_ex + cholesky_solve; false where a pivot is not positive (or NaN).
+inline bool chol_solve3(const double A[6], const double b[3], double x[3]) {
+  const double d0 = A[0];
+  if (!(d0 > 0.0)) return false;
+  const double l00 = std::sqrt(d0), l10 = A[1] / l00, l20 = A[2] / l00;
+  const double d1 = A[3] - l10 * l10;
+  if (!(d1 > 0.0)) return false;
+  const double l11 = std::sqrt(d1), l21 = (A[4] - l20 * l10) / l11;
+  const double d2 = A[5] - l20 * l20 - l21 * l21;
+  if (!(d2 > 0.0)) return false;
+  const double l22 = std::sqrt(d2);
+  const double y0 = b[0] / l00, y1 = (b[1] - l10 * y0) / l11, y2 = (b[2] - l20 * y0 - l21 * y1) / l22;
+  x[2] = y2 / l22;
+  x[1] = (y1 - l21 * x[2]) / l11;
+  x[0] = (y0 - l10 * x[1] - l20 * x[2]) / l00;
+  return true;
+}
+
+// Mean weighted robust cost and point count (w > 0) of one sample at pose T (grid_costs): the
+// squared residual norms and weights of the points first, then the robust cost over them in
+// one vectorised pass. s: D + 1 values, rs: 2 P ([P] |r|^2, then [P] w).
+template <int DT, typename scalar_t>
+void grid_cost_at(const View<scalar_t>& m, const Robust& rob, const scalar_t* T, bool inside, scalar_t* s,
+                  double* rs, scalar_t* cost, int64_t* count) {
+  const int64_t D = DT > 0 ? DT : m.D;
+  double* ws = rs + m.P;
+  const double c = std::cos(static_cast<double>(T[2])), sn = std::sin(static_cast<double>(T[2]));
+  int64_t n = 0, k = 0;
+  for (int64_t p = 0; p < m.P; ++p) {
+    const double wg_p = m.wg[p];
+    if (wg_p == 0.0) continue;
+    const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
+    const double u = m.cu + (T[0] + c * p0 + sn * p1 - m.e0) * m.a;
+    const double v = m.cv - (T[1] + sn * p0 - c * p1 - m.n0) * m.a;
+    if (inside && !(u >= -0.5 && u <= m.w - 0.5 && v >= -0.5 && v <= m.h - 0.5)) continue;
+    if (!sample(m, u, v, D, s)) continue;
+    const double w = static_cast<double>(s[D]) * wg_p;
+    if (w == 0.0) continue;
+    const scalar_t* __restrict fp = m.f + p * D;
+    scalar_t rr = 0;
+#pragma omp simd reduction(+ : rr)
+    for (int64_t d = 0; d < D; ++d) {
+      const scalar_t r = s[d] - fp[d];
+      rr += r * r;
+    }
+    rs[k] = static_cast<double>(rr);
+    ws[k++] = w;
+    n += w > 0.0;
+  }
+  double acc = 0.0;
+  if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2)
+    const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
+#pragma omp simd reduction(+ : acc)
+    for (int64_t i = 0; i < k; ++i) acc += ws[i] * log1p_pos(rs[i] * inv_c2);
+    acc *= c2;
+  } else {
+    for (int64_t i = 0; i < k; ++i) {
+      double rho, drho;
+      rob.eval(rs[i], rho, drho);
+      acc += ws[i] * rho;
+    }
+  }
+  *cost = static_cast<scalar_t>(acc / static_cast<double>(n > 1 ? n : 1));
+  *count = n;
+}
+
+void check_inputs(const torch::Tensor& maps, const torch::Tensor& p3D, const torch::Tensor& f, const torch::Tensor& wg,
+                  const torch::Tensor& cam, int64_t D) {
+  TORCH_CHECK(maps.device().is_cpu(), "lm_kernels: CPU tensors only");
+  TORCH_CHECK(maps.dim() == 4 && p3D.dim() == 3 && f.dim() == 3 && wg.dim() == 2 && cam.dim() == 2,
+              "lm_kernels: maps [B, C, h, w], p3D [B, P, 3], f [B, P, D], wg [B, P], cam [B, 7]");
+  const auto B = maps.size(0), P = p3D.size(1);
+  TORCH_CHECK(p3D.size(0) == B && f.size(0) == B && wg.size(0) == B && cam.size(0) == B, "lm_kernels: batch sizes");
+  TORCH_CHECK(p3D.size(2) == 3 && f.size(1) == P && f.size(2) == D && wg.size(1) == P && cam.size(1) == 7,
+              "lm_kernels: shapes");
+  TORCH_CHECK(maps.size(1) > D, "lm_kernels: maps need D feature channels and the weight");
+  for (const auto* t : {&p3D, &f, &wg, &cam}) {
+    TORCH_CHECK(t->is_contiguous() && t->scalar_type() == maps.scalar_type(), "lm_kernels: contiguous, one dtype");
+  }
+}
+
+}  // namespace
+
+// make_sat_level for grad_mode='central' in one pass: [B, h, w, 3 D + 1] channels-last maps
+// stacking F, its central differences along u and v (one-sided at the border) and V * O.
+torch::Tensor sat_level(const torch::Tensor& feat_in, const torch::Tensor& V_in, const torch::Tensor& O_in) {
+  TORCH_CHECK(feat_in.device().is_cpu() && feat_in.dim() == 4 && V_in.dim() == 3 && O_in.dim() == 3,
+              "sat_level: feat [B, D, h, w], V and O [B, h, w] on the CPU");
+  const auto feat = feat_in.contiguous(), V = V_in.to(feat.dtype()).contiguous(), O = O_in.to(feat.dtype()).contiguous();
+  const int64_t B = feat.size(0), D = feat.size(1), h = feat.size(2), w = feat.size(3), C = 3 * D + 1;
+  TORCH_CHECK(V.size(0) == B && V.size(1) == h && V.size(2) == w && O.sizes() == V.sizes(), "sat_level: shapes");
+  auto out = torch::empty({B, h, w, C}, feat.options());
+  AT_DISPATCH_FLOATING_TYPES(feat.scalar_type(), "sat_level", [&] {
+    const scalar_t* F = feat.data_ptr<scalar_t>();
+    const scalar_t* Vp = V.data_ptr<scalar_t>();
+    const scalar_t* Op = O.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, B * h, 8, [&](int64_t r0, int64_t r1) {
+      const int64_t ws = w + 16;  // row stride of tmp (not a power of two: no cache-set aliasing)
+      std::vector<scalar_t> tmp(C * ws);  // one output row channels-first, then transposed
+      for (int64_t r = r0; r < r1; ++r) {
+        const int64_t b = r / h, y = r % h, yu = y > 0 ? y - 1 : 0, yd = y < h - 1 ? y + 1 : h - 1;
+        for (int64_t d = 0; d < D; ++d) {
+          const scalar_t* plane = F + (b * D + d) * h * w;
+          const scalar_t *row = plane + y * w, *up = plane + yu * w, *dn = plane + yd * w;
+          scalar_t *tf = tmp.data() + d * ws, *tu = tmp.data() + (D + d) * ws, *tv = tmp.data() + (2 * D + d) * ws;
+          for (int64_t x = 0; x < w; ++x) {
+            tf[x] = row[x];
+            tv[x] = (dn[x] - up[x]) / 2;
+          }
+          for (int64_t x = 1; x < w - 1; ++x) tu[x] = (row[x + 1] - row[x - 1]) / 2;
+          tu[0] = (row[w > 1 ? 1 : 0] - row[0]) / 2;
+          if (w > 1) tu[w - 1] = (row[w - 1] - row[w - 2]) / 2;
+        }
+        const scalar_t *vr = Vp + r * w, *orw = Op + r * w;
+        scalar_t* tw = tmp.data() + 3 * D * ws;
+        for (int64_t x = 0; x < w; ++x) tw[x] = vr[x] * orw[x];
+        scalar_t* orow = o + r * w * C;
+        for (int64_t x = 0; x < w; ++x) {
+          const scalar_t* col = tmp.data() + x;
+          scalar_t* px = orow + x * C;
+          for (int64_t c = 0; c < C; ++c) px[c] = col[c * ws];
+        }
+      }
+    });
+  });
+  return out;
+}
+
+// The LM loop of optimizer.optimize_level on one level -> (T [B, 3], iterations [B], converged [B]).
+// reduced_eps: the eps I is added before the 1 / mpp^2 scaling (ReducedSystem, the l2 and Cauchy
+// costs) rather than after it (lm_step on the explicit Jacobians, the other costs).
+std::vector<torch::Tensor> lm_level(const torch::Tensor& maps, int64_t D, const torch::Tensor& p3D,
+                                    const torch::Tensor& f, const torch::Tensor& wg, const torch::Tensor& cam,
+                                    const torch::Tensor& T_init, int64_t iterations, double lam, int64_t robust,
+                                    double scale, int64_t min_points, bool early_stop, double tol_t, double tol_yaw,
+                                    bool reduced_eps) {
+  check_inputs(maps, p3D, f, wg, cam, D);
+  TORCH_CHECK(maps.size(1) == 3 * D + 1, "lm_level: maps must stack F, dF/du, dF/dv and the weight (3 D + 1)");
+  const auto maps_cl = channels_last(maps);
+  const int64_t B = maps.size(0);
+  auto T = T_init.contiguous().clone();
+  TORCH_CHECK(T.scalar_type() == maps.scalar_type() && T.dim() == 2 && T.size(0) == B && T.size(1) == 3,
+              "lm_level: T [B, 3]");
+  auto its = torch::zeros({B}, torch::kLong);
+  auto conv = torch::zeros({B}, torch::kBool);
+  const Robust rob(robust, scale);
+  AT_DISPATCH_FLOATING_TYPES(maps.scalar_type(), "lm_level", [&] {
+    scalar_t* Tp = T.data_ptr<scalar_t>();
+    int64_t* itp = its.data_ptr<int64_t>();
+    bool* cp = conv.data_ptr<bool>();
+    at::parallel_for(0, B, 1, [&](int64_t b0, int64_t b1) {
+      std::vector<scalar_t> buf;
+      for (int64_t b = b0; b < b1; ++b) {
+        const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, b);
+        scalar_t* t = Tp + 3 * b;
+        const double a2 = m.a * m.a, eps = reduced_eps ? kDiagEps : kDiagEps / a2;
+        bool converged = false;
+        for (int64_t i = 0; i < iterations; ++i) {
+          const Sums S = D == 16 ? sums_at<16, false>(m, rob, t[0], t[1], t[2], buf)
+                                 : D == 8 ? sums_at<8, false>(m, rob, t[0], t[1], t[2], buf)
+                                          : sums_at<0, false>(m, rob, t[0], t[1], t[2], buf);
+          // (H + lam diag(H) + eps I) delta = -g, in the reduced units of ReducedSystem.step_system
+          const double Hd[6] = {(S.H[0] * (1 + lam) + eps) * a2, S.H[1] * a2, S.H[2] * a2,
+                                (S.H[3] * (1 + lam) + eps) * a2, S.H[4] * a2,
+                                (S.H[5] * (1 + lam) + eps) * a2};
+          const double mg[3] = {-S.g[0] * m.a, -S.g[1] * m.a, -S.g[2] * m.a};
+          double delta[3];
+          const bool ok = chol_solve3(Hd, mg, delta);
+          const bool step = ok && S.n >= min_points;
+          if (step) {
+            for (int k = 0; k < 3; ++k) t[k] = static_cast<scalar_t>(static_cast<double>(t[k]) + delta[k]);
+            ++itp[b];
+          }
+          const bool small = step && std::hypot(delta[0], delta[1]) < tol_t && std::abs(delta[2]) < tol_yaw;
+          if (early_stop) {
+            converged = converged || small;
+            if (!step || small) break;  // this sample stops (the batch loop goes on for the others)
+          } else if (i == iterations - 1) {
+            converged = small;
+          }
+        }
+        cp[b] = converged;
+      }
+    });
+  });
+  return {T, its, conv};
+}
+
+// Sums at T [B, 3] -> [B, 15]: H (3 x 3, row-major), g (3), sum W |r|^2, sum w rho, n (w > 0).
+torch::Tensor lm_sums(const torch::Tensor& maps, int64_t D, const torch::Tensor& p3D, const torch::Tensor& f,
+                      const torch::Tensor& wg, const torch::Tensor& cam, const torch::Tensor& T_in, int64_t robust,
+                      double scale) {
+  check_inputs(maps, p3D, f, wg, cam, D);
+  TORCH_CHECK(maps.size(1) == 3 * D + 1, "lm_sums: maps must stack F, dF/du, dF/dv and the weight (3 D + 1)");
+  const auto maps_cl = channels_last(maps);
+  const int64_t B = maps.size(0);
+  const auto T = T_in.contiguous();
+  TORCH_CHECK(T.scalar_type() == maps.scalar_type() && T.size(0) == B && T.size(1) == 3, "lm_sums: T [B, 3]");
+  auto out = torch::zeros({B, 15}, maps.options());
+  const Robust rob(robust, scale);
+  AT_DISPATCH_FLOATING_TYPES(maps.scalar_type(), "lm_sums", [&] {
+    const scalar_t* t = T.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    std::vector<scalar_t> buf;
+    for (int64_t b = 0; b < B; ++b) {
+      const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, b);
+      const Sums S = sums_at<0, true>(m, rob, t[3 * b], t[3 * b + 1], t[3 * b + 2], buf);
+      const double a2 = m.a * m.a;
+      const int idx[9] = {0, 1, 2, 1, 3, 4, 2, 4, 5};
+      scalar_t* ob = o + 15 * b;
+      for (int k = 0; k < 9; ++k) ob[k] = static_cast<scalar_t>(S.H[idx[k]] * a2);
+      for (int k = 0; k < 3; ++k) ob[9 + k] = static_cast<scalar_t>(S.g[k] * m.a);
+      ob[12] = static_cast<scalar_t>(S.Ws);
+      ob[13] = static_cast<scalar_t>(S.wrho);
+      ob[14] = static_cast<scalar_t>(S.npos);
+    }
+  });
+  return out;
+}
+
+// optimizer.grid_costs: mean weighted robust cost and point count (w > 0) at poses [B, G, 3],
+// from channels [0, D) and the last channel (the weight) of maps; inside: points outside the
+// image (OrthoCamera.in_image) count as invalid (grad_mode='bilinear').
+std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, const torch::Tensor& p3D,
+                                      const torch::Tensor& f, const torch::Tensor& wg, const torch::Tensor& cam,
+                                      const torch::Tensor& poses_in, int64_t robust, double scale, bool inside) {
+  check_inputs(maps, p3D, f, wg, cam, D);
+  const auto maps_cl = channels_last(maps);
+  const int64_t B = maps.size(0);
+  const auto poses = poses_in.contiguous();
+  TORCH_CHECK(poses.scalar_type() == maps.scalar_type() && poses.dim() == 3 && poses.size(0) == B &&
+                  poses.size(2) == 3, "grid_costs: poses [B, G, 3]");
+  const int64_t G = poses.size(1);
+  auto cost = torch::zeros({B, G}, maps.options());
+  auto count = torch::zeros({B, G}, torch::kLong);
+  const Robust rob(robust, scale);
+  AT_DISPATCH_FLOATING_TYPES(maps.scalar_type(), "grid_costs", [&] {
+    const scalar_t* pp = poses.data_ptr<scalar_t>();
+    scalar_t* cp = cost.data_ptr<scalar_t>();
+    int64_t* np = count.data_ptr<int64_t>();
+    at::parallel_for(0, B * G, 16, [&](int64_t j0, int64_t j1) {
+      std::vector<scalar_t> s(D + 1);
+      std::vector<double> rs(2 * p3D.size(1));
+      for (int64_t j = j0; j < j1; ++j) {
+        const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, j / G);
+        if (D == 16) {
+          grid_cost_at<16>(m, rob, pp + 3 * j, inside, s.data(), rs.data(), cp + j, np + j);
+        } else {
+          grid_cost_at<0>(m, rob, pp + 3 * j, inside, s.data(), rs.data(), cp + j, np + j);
+        }
+      }
+    });
+  });
+  return {cost, count};
+}
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.def("sat_level", &sat_level, "channels-last satellite maps of one level (optimizer.make_sat_level)");
+  m.def("lm_level", &lm_level, "LM loop of one level (optimizer.optimize_level)");
+  m.def("lm_sums", &lm_sums, "Gauss-Newton sums at a pose (H, g, sum W s, sum w rho, n)");
+  m.def("grid_costs", &grid_costs, "mean robust cost over a pose grid (optimizer.grid_costs)");
+}
