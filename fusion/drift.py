@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from pureacl.config import merge_strict
+from pureacl.config import merge_strict, open_section
 from pureacl.geometry import Pose2
 
 from . import factors as F
@@ -34,8 +34,9 @@ __all__ = ["drift_conf", "simulate_visual", "run_drift", "DriftResult", "dead_re
 drift_conf: dict = {
     "visual": {"mode": "simulated", "sigma_lat": 0.3, "sigma_long": 0.5, "sigma_yaw_deg": 1.0,
                "outlier_share": 0.0, "outlier_min_m": 5.0, "outlier_max_m": 20.0, "outlier_yaw_deg": 10.0,
-               "every": 1, "delay_s": 0.3, "seed": 1},
-    "engine": {},        # overrides of fusion.engine.default_conf
+               "every": 1, "delay_s": 0.3, "seed": 1,
+               "map_offset_m": [0.0, 0.0]},   # simulated fixes: the map's misregistration (map = world + offset)
+    "engine": open_section(),  # overrides of fusion.engine.default_conf
     "rpe_m": 100.0,
 }
 
@@ -69,6 +70,7 @@ def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
             n = n + np.array([r * np.cos(a), r * np.sin(a), np.radians(y * conf["outlier_yaw_deg"])])
         G = G_body2map(gt[2])
         z = gt + G @ n
+        z[:2] += np.asarray(conf["map_offset_m"], float)
         out.append({"key": k, "pose": z, "cov_map": G_body2map(z[2]) @ cov_body @ G_body2map(z[2]).T,
                     "converged": True, "outlier": bool(outlier)})
     return out
@@ -196,7 +198,8 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
              "nees_mean": {"fused_online": _nees_mean(gt, traj["fused_online"], cov),
                            "fused_offline": _nees_mean(gt, off, off_cov),
                            "visual": _nees_mean(gt, vis, vis_cov)},
-             "visual_wrong_accepted": _wrong_accepted(gt, visual, eng)}
+             "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
+             "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
     return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)
 
 

@@ -83,6 +83,12 @@ default_conf: dict = {
                "scale_rw": 0.001, "gyro_bias_rw": 0.0005,                       # random walk per sqrt(s)
                "gps_bias": True, "gps_bias_sigma": 2.0, "gps_bias_tau_s": 60.0,  # m, s
                "gps_receivers": ["default"]},                                   # names for add_gps(receiver=)
+    # map misregistration as a state: a Point2 M(k) per frame (ENU metres; the satellite map images the world
+    # shifted by it, so a PureACL fix measures Pose2(t + m, yaw)), a random walk of rw_sigma m per sqrt(s)
+    # inside a map area (a square cell of area_m metres of the map; 0: one area) and a fresh prior on entering
+    # an area: that area's entry in `prior` ({"area": id, "offset": [m, m], "sigma": [m, m]}, e.g. the
+    # map_offsets() of an earlier drive), else zero mean with prior_sigma_m. Observed through GPS over time.
+    "map_offset": {"enabled": False, "prior_sigma_m": 1.0, "rw_sigma": 0.001, "area_m": 0.0, "prior": []},
     "visual": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
                "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005,
                # PureACL's calibrated inlier probability p (quality.inlier_prob, where the checkpoint
@@ -146,6 +152,13 @@ class FusionEngine:
         if len(self._receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
+        mo = self.conf["map_offset"]
+        self._mo = bool(mo["enabled"])
+        self._area: dict[int, str] = {}            # map area of each frame (map_offset)
+        self._area_prior = {str(p["area"]): (np.asarray(p["offset"], float).reshape(2),
+                                             np.broadcast_to(np.asarray(p["sigma"], float), (2,)).copy())
+                            for p in mo["prior"]}
+        self._offset_left: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}   # areas whose frames left
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
         self._counts: Counter = Counter()
         self._log: list[dict] = [] if self.conf["record"] else None
@@ -371,7 +384,11 @@ class FusionEngine:
 
     def _gate_stat(self, m: _Meas) -> tuple[float, float]:
         x_hat, P = self.backend.estimate(m.key), self.backend.marginal(m.key)
-        if m.kind == "visual":
+        if m.kind == "visual" and self._mo:
+            mk = F.map_offset_key(m.key)
+            z, cov = F.shift_fix(m.z, m.cov, self.backend.estimate_point(mk), self.backend.marginal_key(mk))
+            e, S = F.visual_innovation(x_hat, P, z, cov)
+        elif m.kind == "visual":
             e, S = F.visual_innovation(x_hat, P, m.z, m.cov)
         elif self._receivers:
             bk = F.gps_bias_key(m.key, m.extra.get("receiver", 0))
@@ -384,7 +401,8 @@ class FusionEngine:
     def _factor(self, m: _Meas):
         sub = self.conf[m.kind]
         if m.kind == "visual":
-            return F.visual_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
+            make = F.visual_offset_factor if self._mo else F.visual_factor
+            return make(m.key, m.z, m.cov, sub["kernel"], sub["k"])
         if self._receivers:
             return F.gps_bias_factor(m.key, m.extra.get("receiver", 0), m.z, m.cov, sub["kernel"], sub["k"])
         return F.gps_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
@@ -404,7 +422,10 @@ class FusionEngine:
         # the error states enter every factor linearly and are never relinearised (isam2.state_relinearize_
         # threshold): a zero linearisation point loses nothing and needs no estimate of the previous states
         c = np.zeros(2) if self.conf["states"]["odometry"] else None
-        self._link_values(key, values, self.backend.estimate(key - 1), c, [np.zeros(2)] * len(self._receivers))
+        prev = self.backend.estimate(key - 1)
+        if self._mo:
+            self._area[key] = self._area_of(prev.compose(self._between[key][0]))
+        self._link_values(key, values, prev, c, [np.zeros(2)] * len(self._receivers))
         self._push(graph, kinds)
         self._freeze_leaving(self.stamps[key])
         self.backend.update(graph, values, {key: self.stamps[key]})
@@ -431,6 +452,16 @@ class FusionEngine:
                                             st["gps_bias_sigma"], st["gps_bias_tau_s"]):
                 graph.add(f)
                 kinds.append("state")
+        if self._mo:
+            self._area.setdefault(k, self._area.get(k - 1, "all"))    # a frame never initialised: its predecessor's
+            if self._area[k] == self._area.get(k - 1):
+                rw = self.conf["map_offset"]["rw_sigma"]
+                graph.add(F.random_walk_factor(F.map_offset_key(k - 1), F.map_offset_key(k), [rw, rw], dt))
+                kinds.append("state")
+            else:                                    # entering another map area: that area's own offset
+                mean, sig = self._offset_prior(self._area[k])
+                graph.add(F.point_prior(F.map_offset_key(k), sig, mean))
+                kinds.append("state_prior")
         return graph, kinds
 
     def _link_values(self, k: int, values: gtsam.Values, prev: gtsam.Pose2, c: np.ndarray | None,
@@ -447,6 +478,8 @@ class FusionEngine:
         a = np.exp(-(self.stamps[k] - self.stamps[k - 1]) / st["gps_bias_tau_s"])
         for r, b in enumerate(biases):
             values.insert(F.gps_bias_key(k, r), a * np.asarray(b, float))
+        if self._mo:          # linear in the offset: the area's prior mean is as good a point as any
+            values.insert(F.map_offset_key(k), self._offset_prior(self._area[k])[0])
 
     def _state_priors(self, s: int, values: gtsam.Values | None = None) -> tuple[gtsam.NonlinearFactorGraph, list[str]]:
         """Zero-mean priors on the sensor-error states of a segment's first frame (and their values)."""
@@ -454,12 +487,65 @@ class FusionEngine:
         graph, kinds = gtsam.NonlinearFactorGraph(), []
         keys = ([(F.odom_state_key(s), [st["scale_sigma"], st["gyro_bias_sigma"]])] if st["odometry"] else []) + [
             (F.gps_bias_key(s, r), [st["gps_bias_sigma"]] * 2) for r in range(len(self._receivers))]
-        for key, sig in keys:
-            graph.add(F.point_prior(key, sig))
+        means = [np.zeros(2)] * len(keys)
+        if self._mo:
+            mean, sig = self._offset_prior(self._area[s])
+            keys.append((F.map_offset_key(s), sig))
+            means.append(mean)
+        for (key, sig), mean in zip(keys, means):
+            graph.add(F.point_prior(key, sig, mean))
             kinds.append("state_prior")
             if values is not None:
-                values.insert(key, np.zeros(2))
+                values.insert(key, mean)
         return graph, kinds
+
+    # map offset ----------------------------------------------------------------------------
+    def _area_of(self, T: gtsam.Pose2) -> str:
+        """Map area of a position: ``"i_j"``, the ``map_offset.area_m`` cell (``"all"`` when 0)."""
+        a = float(self.conf["map_offset"]["area_m"])
+        return "all" if a <= 0 else f"{int(np.floor(T.x() / a))}_{int(np.floor(T.y() / a))}"
+
+    def _offset_prior(self, area: str) -> tuple[np.ndarray, np.ndarray]:
+        """(mean [2], sigmas [2]) of an area's offset on entering it."""
+        if area in self._area_prior:
+            return self._area_prior[area]
+        return np.zeros(2), np.full(2, float(self.conf["map_offset"]["prior_sigma_m"]))
+
+    def _unshift(self, z: gtsam.Pose2) -> gtsam.Pose2:
+        """A map-frame fix moved to the world by its area's prior offset (start-up, before any estimate)."""
+        if not self._mo:
+            return z
+        mean = self._offset_prior(self._area_of(z))[0]
+        return gtsam.Pose2(z.x() - mean[0], z.y() - mean[1], z.theta())
+
+    def map_offsets(self) -> dict[str, dict]:
+        """Current map-offset estimate per area seen: ``{area: {"offset": [2], "cov": [2, 2] or None, "frame": k}}``
+        (the newest frame of the area still in the solver, else the one it had when its last frame left)."""
+        if not self._mo:
+            return {}
+        out = {a: {"offset": m.tolist(), "cov": None if P is None else P.tolist(), "frame": k}
+               for a, (m, P, k) in self._offset_left.items()}
+        if self.initialized:
+            for k in range(self._last_key, self.seg_start - 1, -1):
+                a = self._area.get(k)
+                if a is None or not self.backend.alive(self.stamps[k]) or (a in out and out[a]["frame"] >= k):
+                    continue
+                mk = F.map_offset_key(k)
+                if self.backend.has(mk):
+                    out[a] = {"offset": self.backend.estimate_point(mk).tolist(),
+                              "cov": self.backend.marginal_key(mk).tolist(), "frame": k}
+        return out
+
+    def map_offset(self, key: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+        """(offset [2], cov [2, 2]) at frame ``key`` (default the newest; None without the state): add it to a
+        world position to get the position in the satellite map (e.g. where to cut the next patch)."""
+        if not (self._mo and self.initialized):
+            return None
+        k = self._last_key if key is None else int(key)
+        mk = F.map_offset_key(k)
+        if not (self.seg_start <= k <= self._last_key and self.backend.alive(self.stamps[k]) and self.backend.has(mk)):
+            return None
+        return self.backend.estimate_point(mk), self.backend.marginal_key(mk)
 
     def _freeze_leaving(self, new_stamp: float) -> None:
         """Fixed lag: remember the final estimate of frames the next update marginalises."""
@@ -467,8 +553,12 @@ class FusionEngine:
             return
         cutoff = new_stamp - self.conf["lag_s"] + 1e-6
         while self._freeze_next <= self._last_key and self.stamps[self._freeze_next] <= cutoff:
+            k = self._freeze_next
             if self.conf["keep_trajectory"]:
-                self._frozen[self._freeze_next] = _vec(self.backend.estimate(self._freeze_next))
+                self._frozen[k] = _vec(self.backend.estimate(k))
+            if self._mo and self._area.get(k) != self._area.get(k + 1, self._area.get(k)):
+                mk = F.map_offset_key(k)       # the last frame of an area visit leaves: keep its offset
+                self._offset_left[self._area[k]] = (self.backend.estimate_point(mk), self.backend.marginal_key(mk), k)
             self._freeze_next += 1
 
     def _prune_between(self) -> None:
@@ -540,7 +630,7 @@ class FusionEngine:
         sc = self.conf["startup"]
         best = None
         for c in vis:
-            T = c.z.compose(dr[c.key - self.seg_start].inverse())
+            T = self._unshift(c.z).compose(dr[c.key - self.seg_start].inverse())
             support = sum(self._agrees(T, o, dr) for o in vis)       # GPS is too coarse to vouch ...
             gps = [self._agrees(T, o, dr) for o in self._buffer if o.kind == "gps"]
             vetoed = len(gps) > 0 and sum(gps) < 0.5 * len(gps)     # ... but a majority of fixes can veto
@@ -555,7 +645,7 @@ class FusionEngine:
     def _agrees(self, T: gtsam.Pose2, o: _Meas, dr) -> bool:
         pred = T.compose(dr[o.key - self.seg_start])
         if o.kind == "visual":
-            e, S = F.visual_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
+            e, S = F.visual_innovation(pred, np.zeros((3, 3)), self._unshift(o.z), o.cov * 4.0)
         else:
             e, S = F.gps_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
         return F.mahalanobis2(e, S) < self._thr[o.kind]
@@ -576,6 +666,9 @@ class FusionEngine:
     def _start(self, T_dr2map: gtsam.Pose2, cov_body: np.ndarray, dr) -> None:
         """Insert the dead-reckoned frames, a start-up prior, then gate the buffered measurements."""
         s = self.seg_start
+        if self._mo:
+            for k in range(s, len(self.stamps)):
+                self._area[k] = self._area_of(T_dr2map.compose(dr[k - s]))
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(F.prior_factor(s, T_dr2map, cov_body))
         kinds = ["startup"]
@@ -589,7 +682,7 @@ class FusionEngine:
                 graph.push_back(g)
                 kinds += kk
                 for key in _state_keys(self, k):
-                    values.insert(key, np.zeros(2))
+                    values.insert(key, self._state_value(key, k))
         self._push(graph, kinds)
         self.backend.update(graph, values, {k: self.stamps[k] for k in range(s, len(self.stamps))})
         self._last_key = len(self.stamps) - 1
@@ -793,8 +886,14 @@ class FusionEngine:
                 p = values.atPose2(frame_key(k - 1)).compose(self._between[k][0])
             values.insert(frame_key(k), p)
             for key in _state_keys(self, k):
-                values.insert(key, np.zeros(2))
+                values.insert(key, self._state_value(key, k))
         return values
+
+    def _state_value(self, key: int, k: int) -> np.ndarray:
+        """Initial value of a sensor-error / map-offset state of frame k (the area's prior mean for M)."""
+        if self._mo and key == F.map_offset_key(k):
+            return self._offset_prior(self._area.get(k, "all"))[0]
+        return np.zeros(2)
 
     def _consistent_junctions(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                               junctions: list[int]) -> list[int]:
@@ -848,7 +947,7 @@ def _segment_factors(graph: gtsam.NonlinearFactorGraph, kinds: list[str], start:
 def _state_keys(eng: FusionEngine, k: int) -> list[int]:
     """Keys of frame k's sensor-error states (odometry error, GPS bias per receiver)."""
     return ([F.odom_state_key(k)] if eng.conf["states"]["odometry"] else []) + [
-        F.gps_bias_key(k, r) for r in range(len(eng._receivers))]
+        F.gps_bias_key(k, r) for r in range(len(eng._receivers))] + ([F.map_offset_key(k)] if eng._mo else [])
 
 
 def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:

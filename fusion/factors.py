@@ -27,7 +27,8 @@ __all__ = [
     "robust_noise", "visual_factor", "gps_factor", "between_factor", "prior_factor", "OdomSample",
     "integrate_odometry", "visual_innovation", "gps_innovation", "Ad_inv", "PoseOdomSample", "pose_increment_cov",
     "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factors",
-    "gps_bias_factor", "point_prior", "random_walk_factor",
+    "gps_bias_factor", "point_prior", "random_walk_factor", "map_offset_key", "visual_offset_factor",
+    "shift_fix",
 ]
 
 
@@ -280,7 +281,7 @@ def mahalanobis2(e: np.ndarray, S: np.ndarray) -> float:
 # Odometry errors: C(k) = (s, b), the speed-scale error (measured v = (1 + s) v_true) and the gyro bias
 # (measured w = w_true + b) in force from frame k on; a random walk from frame to frame. GPS bias of
 # receiver r: a first-order Gauss-Markov Point2 B_r(k) per frame (ENU metres).
-STATE_CHARS = {"odom": "c", "gps": "bdefgh"}
+STATE_CHARS = {"odom": "c", "gps": "bdefgh", "map": "m"}
 
 
 def odom_state_key(index: int) -> int:
@@ -291,6 +292,11 @@ def odom_state_key(index: int) -> int:
 def gps_bias_key(index: int, receiver: int = 0) -> int:
     """GTSAM key of receiver ``receiver``'s GPS bias at frame ``index``."""
     return gtsam.symbol(STATE_CHARS["gps"][receiver], int(index))
+
+
+def map_offset_key(index: int) -> int:
+    """GTSAM key of frame ``index``'s map-offset state M(k) (Point2, ENU metres)."""
+    return gtsam.symbol(STATE_CHARS["map"], int(index))
 
 
 def state_jacobian(samples: list[OdomSample], t0: float, t1: float, conf: dict, delta0: gtsam.Pose2,
@@ -379,9 +385,50 @@ def _gps_bias_error(z: np.ndarray, this: gtsam.CustomFactor, values: gtsam.Value
 _I2 = np.eye(2)
 
 
-def point_prior(key: int, sigmas: np.ndarray) -> gtsam.PriorFactorPoint2:
-    """Zero-mean prior on a Point2 state with per-axis ``sigmas`` [2]."""
-    return gtsam.PriorFactorPoint2(key, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float)))
+def point_prior(key: int, sigmas: np.ndarray, mean: np.ndarray | None = None) -> gtsam.PriorFactorPoint2:
+    """Prior on a Point2 state with per-axis ``sigmas`` [2] (zero mean unless ``mean`` [2])."""
+    mu = np.zeros(2) if mean is None else np.asarray(mean, float).reshape(2)
+    return gtsam.PriorFactorPoint2(key, mu, gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, float)))
+
+
+# map misregistration -------------------------------------------------------------------------
+# The satellite map of an area images the world shifted by its offset m (ENU metres): a PureACL fix, which
+# is a pose in the map's frame, measures h(X, m) = Pose2(t + m, yaw) of the vehicle's world pose
+# X = (t, yaw). GPS measures t. So m is observed through the disagreement of the two over time.
+def visual_offset_factor(index: int, z: gtsam.Pose2, cov_map: np.ndarray, kernel: str | None, k: float
+                         ) -> gtsam.CustomFactor:
+    """PureACL fix ``z`` (map frame) on frame ``index`` with its map offset M(index).
+
+    ``e = Log(z^-1 h)``, ``h = Pose2(t + m, yaw)``: the built-in prior's residual evaluated at h, in z's
+    tangent, noise ``cov_map`` [3, 3] rotated into it (as :func:`visual_factor`). Jacobians (right
+    perturbations): ``de/dX = Jr^-1(e)`` (h moves with X), ``de/dm = Jr^-1(e) [R(yaw)^T; 0]``.
+    """
+    noise = robust_noise(cov_map_to_body(cov_map, z.theta()), kernel, k)
+    keys = [frame_key(index), map_offset_key(index)]
+    return gtsam.CustomFactor(noise, keys, partial(_visual_offset_error, z))
+
+
+def _visual_offset_error(z: gtsam.Pose2, this: gtsam.CustomFactor, values: gtsam.Values,
+                         H: list[np.ndarray] | None) -> np.ndarray:
+    k = this.keys()
+    x, m = values.atPose2(k[0]), values.atPoint2(k[1])
+    h = gtsam.Pose2(x.x() + m[0], x.y() + m[1], x.theta())
+    e = gtsam.Pose2.Logmap(z.between(h))
+    if H is not None:
+        Jr_inv = np.linalg.inv(gtsam.Pose2.ExpmapDerivative(e))
+        c, s = math.cos(x.theta()), math.sin(x.theta())
+        H[0] = Jr_inv
+        H[1] = Jr_inv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
+    return e
+
+
+def shift_fix(z: gtsam.Pose2, cov_map: np.ndarray, m: np.ndarray, P_m: np.ndarray
+              ) -> tuple[gtsam.Pose2, np.ndarray]:
+    """A map-frame fix moved into the world by an offset estimate ``m`` [2] (cov ``P_m`` [2, 2]): the pose
+    ``Pose2(t_z - m, yaw_z)`` and map-axes covariance ``cov_map + blockdiag(P_m, 0)`` (for gating)."""
+    cov = np.array(cov_map, float, copy=True)
+    cov[:2, :2] += np.asarray(P_m, float)
+    return gtsam.Pose2(z.x() - float(m[0]), z.y() - float(m[1]), z.theta()), cov
 
 
 def random_walk_factor(key_i: int, key_j: int, sigmas_per_sqrt_s: np.ndarray, dt: float) -> gtsam.BetweenFactorPoint2:

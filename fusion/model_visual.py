@@ -94,8 +94,12 @@ def closed_loop_localizer(drive: Drive, conf: dict | None = None):
         pred = engine.predict(stamp) if k % conf["every"] == 0 else None
         if pred is None or k not in images.frames:
             return None
+        init = pred[0].numpy().copy()
+        offset = engine.map_offset()      # with the map-offset state: start where the map has the vehicle
+        if offset is not None:
+            init[:2] += offset[0]
         try:
-            return _fix(k, frame.localize(images(k), pred[0].numpy()))
+            return _fix(k, frame.localize(images(k), init))
         except MapCoverageError:  # the patch leaves the satellite map: no fix, as in the service
             log.warning("PureACL skipped frame %d: its satellite patch leaves the map", k)
             return None

@@ -130,6 +130,10 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
                        values.atPose2(frame_key(k)).theta()] for k in keys]).reshape(-1, 3)
     info = {"frames": len(keys), "factors": int(graph.size()), "readmitted": int(readmitted),
             "online_stats": eng.stats()}
+    if eng._mo:                # the smoothed map offset of each area, at its last frame
+        last = {a: k for k, a in sorted(eng._area.items())}
+        info["map_offsets"] = {a: values.atPoint2(F.map_offset_key(k)).tolist() for a, k in last.items()
+                               if values.exists(F.map_offset_key(k))}
     if marginals:
         info["cov_map"] = batch_marginals(graph, values, keys)
     return np.array([eng.stamps[k] for k in keys]), poses, info
@@ -169,7 +173,12 @@ def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.
         x, P = values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k))
         sub = eng.conf[r["kind"]]
         cov = np.asarray(r["cov"])
-        if r["kind"] == "visual":
+        if r["kind"] == "visual" and eng._mo:     # the fix against pose + map offset
+            mk = F.map_offset_key(k)
+            z = gtsam.Pose2(*r["z"])
+            e, S = F.visual_innovation(x, P, *F.shift_fix(z, cov, values.atPoint2(mk), marg.marginalCovariance(mk)))
+            factor = F.visual_offset_factor(k, z, cov, sub["kernel"], sub["k"])
+        elif r["kind"] == "visual":
             z = gtsam.Pose2(*r["z"])
             e, S = F.visual_innovation(x, P, z, cov)
             factor = F.visual_factor(k, z, cov, sub["kernel"], sub["k"])
