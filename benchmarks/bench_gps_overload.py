@@ -13,27 +13,21 @@ frames added at GPS stamps (``gps_anchor_frames``).
 from __future__ import annotations
 
 import argparse
-import socket
 from collections import Counter
 
 import zenoh
 
+from pureacl.app.doubles import localizer_factory
 from pureacl.paths import data_dir
 from service.config import load_service_config
 from service.echo import query_json
 from service.replay import replay_drive
 from service.server import Service
-from service.zconf import client_conf, make_zenoh_config
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 
 def run_drive(drive, rate: float, delay: float) -> dict:
-    ep = f"tcp/127.0.0.1:{_port()}"
+    ep = f"tcp/127.0.0.1:{free_port()}"
     router = zenoh.open(make_zenoh_config(client_conf(listen=[ep], mode="router", multicast_scouting=False)))
     client = zenoh.open(make_zenoh_config(client_conf([ep], mode="client", multicast_scouting=False)))
     conf = load_service_config(update={
@@ -41,7 +35,7 @@ def run_drive(drive, rate: float, delay: float) -> dict:
         "vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
         "localizer": {"kind": "oracle", "oracle": {"delay_s": delay}}, "journal": {"path": ":memory:"}})
     try:
-        with Service(conf) as svc:
+        with Service(conf, localizer_factory=localizer_factory) as svc:
             st = replay_drive(drive, rate=rate, session=client)
             w = svc.workers["car1"]
             # wait (with a timeout) until the worker has drained its queue

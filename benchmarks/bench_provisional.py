@@ -15,9 +15,10 @@ import argparse
 import numpy as np
 from scipy.stats import chi2
 
+from pureacl.app.doubles import localizer_factory
 from pureacl.paths import data_dir
 from service.config import load_service_config
-from service.drive import ground_truth
+from service.drive_events import ground_truth
 from service.offline import process_drive
 
 
@@ -30,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     for d in drives:
         conf = load_service_config(update={"vehicles": {"car1": {"calibration": str(d / "meta.json")}},
                                            "localizer": {"kind": "oracle"}, "journal": {"path": ":memory:"}})
-        out = process_drive(d, conf)
+        out = process_drive(d, conf, localizer_factory=localizer_factory)
         gt_t, gt = ground_truth(d)
         init = [p for p in out["fused"] if p["initializing"]]
         per_drive.append(len(init))

@@ -15,7 +15,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -29,21 +28,15 @@ import yaml
 import zenoh
 
 from benchmarks.docs import replace_section
+from fusion.drive import find_drive
 from pureacl.model.api import save_checkpoint
 from pureacl.model.pureacl import PureACL
 from pureacl.paths import data_dir, weights_dir
-from service.drive import find_drive
 from service.echo import PoseCollector, query_json
 from service.replay import replay_drive
-from service.zconf import client_conf, make_zenoh_config
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
-
-
-def _port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _sim_drive() -> Path:
@@ -245,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     front = find_drive(_sim_drive())
     with tempfile.TemporaryDirectory() as td:
         tmp = Path(td)
-        endpoint = f"tcp/127.0.0.1:{_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         router = zenoh.open(make_zenoh_config(client_conf(listen=[endpoint], mode="router", multicast_scouting=False)))
         session = zenoh.open(make_zenoh_config(client_conf([endpoint], mode="client", multicast_scouting=False)))
         try:

@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.docs import replace_section
+from pureacl.app.doubles import localizer_factory, write_test_drive
 from service.config import load_service_config
-from service.drive import events
+from service.drive_events import events
+from service.factories import build_processor
 from service.journal import Journal
 from service.offline import camera_images, feed_sensor
 from service.protocol import Limits
-from service.server import build_processor
-from service.synthetic import write_test_drive
 from service.vehicles import load_vehicle_setup
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
@@ -45,7 +45,7 @@ def run(frames: int, every: int = 1000) -> dict:
                                            "localizer": {"kind": "oracle"}})
         setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
         journal = Journal(str(tmp / "journal.sqlite"))
-        proc = build_processor("car1", setup, conf, journal)
+        proc = build_processor("car1", setup, conf, journal, localizer_factory)
         limits = Limits(conf["limits"]["max_payload_bytes"], conf["limits"]["max_image_side"])
         evs = list(events(drive, None))
         tracemalloc.start()

@@ -33,14 +33,15 @@ import yaml
 import zenoh
 
 from benchmarks.docs import replace_section
+from fusion.drive import find_drive
 from pureacl.paths import data_dir
 from service.config import load_service_config
-from service.drive import events, find_drive
+from service.drive_events import events
 from service.echo import PoseCollector, query_json
 from service.offline import camera_images
 from service.protocol import Limits
 from service.replay import replay_drive
-from service.zconf import client_conf, make_zenoh_config
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 HEADING = "## Service path (`benchmarks/bench_service_path.py`)"
 NOTES = """
@@ -72,14 +73,6 @@ Where the in-service time went (profiled 2026-12-18 on this 2-core machine, shar
 """
 
 
-def _port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _drive() -> Path:
     return find_drive(data_dir() / "sim_front")
 
@@ -90,7 +83,7 @@ def reference(conf: dict, drive: Path, inits: dict[float, list[float]], threads:
     from the very priors it used (``pose_visual.init``): the same inputs, the same LM iterations."""
     import torch
 
-    from service.server import build_map_localizer
+    from service.factories import build_map_localizer
     from service.vehicles import load_vehicle_setup
 
     torch.set_num_threads(threads)
@@ -116,7 +109,7 @@ def service_round(drive: Path, frames: int, threads: int, tmp: Path
     """(PureACL ms in the service, latency ms image-in -> fused-out, PureACL's prior by stamp, median ms of
     the whole camera-set processing (``status.compute_ms``: PureACL + fusion + journal)) for one lockstep
     replay."""
-    port = _port()
+    port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = zenoh.open(make_zenoh_config(client_conf(listen=[ep], mode="router", multicast_scouting=False)))
     session = zenoh.open(make_zenoh_config(client_conf([ep], mode="client", multicast_scouting=False)))

@@ -56,14 +56,20 @@ def read_drive(path: str | Path) -> Drive:
 
 
 def find_drive(dataset: str | Path, name: str | None = None) -> Path:
-    """``DIR`` may be a drive folder, a ``logs`` folder or a dataset root holding ``logs/``."""
+    """The folder of one drive log (the folder holding its ``meta.json``).
+
+    ``dataset`` may be that folder, a ``logs`` folder or a dataset root holding ``logs/``; ``name`` picks a
+    drive by folder name (default: the first in name order). The one lookup for fusion, the service, the
+    demo and the benchmarks.
+    """
     root = Path(dataset)
-    if (root / "gt.csv").exists():
+    if (root / "meta.json").exists():
         return root
     logs = root / "logs" if (root / "logs").is_dir() else root
-    drives = sorted(p for p in logs.iterdir() if (p / "gt.csv").exists()) if logs.is_dir() else []
+    drives = sorted(p for p in logs.iterdir() if (p / "meta.json").exists()) if logs.is_dir() else []
     if name is not None:
         drives = [p for p in drives if p.name == name]
     if not drives:
-        raise FileNotFoundError(f"no drive {name or ''} with gt.csv under {logs}")
+        raise FileNotFoundError(f"no drive log{' ' + repr(name) if name else ''} (a folder with meta.json) under "
+                                f"{logs}")
     return drives[0]

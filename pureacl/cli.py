@@ -21,7 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "localize": ("pureacl.model.cli", "localize one frame of a dataset and plot it"),
     "drift": ("fusion.cli_drift", "drift-reduction experiment on one drive"),
     "smooth": ("fusion.cli_smooth", "offline batch smoothing of a measurement log"),
-    "serve": ("service.cli_serve", "run the zenoh localization service"),
+    "serve": ("pureacl.app.serve", "run the zenoh localization service"),
     "replay": ("service.cli_replay", "publish a recorded or simulated drive over zenoh"),
     "echo": ("service.cli_echo", "subscribe to fused poses, print or record them"),
     "demo": ("pureacl.demo", "the whole system end to end on a small unseen town"),

@@ -1,6 +1,9 @@
 """Configs: YAML files plus ``key=value`` command-line overrides, merged strictly into defaults.
 
-A misspelt key raises :class:`ConfigError` instead of being silently ignored.
+A misspelt key raises :class:`~pureacl.errors.ConfigError` with its dotted path instead of being silently
+ignored. Every section lists its keys; an empty dict is a section without keys. A section whose keys belong
+to someone else (the overrides of another ``default_conf``, validated where they are used) is declared with
+:func:`open_section`; a ``None`` default takes any value.
 """
 
 from __future__ import annotations
@@ -12,24 +15,56 @@ from typing import Any
 
 import yaml
 
+from .errors import ConfigError
 from .paths import CONFIG_DIR
 
+__all__ = ["ConfigError", "OpenSection", "open_section", "merge_strict", "parse_overrides", "load_config",
+           "resolve_config_path", "dump_config"]
 
-class ConfigError(ValueError):
-    """Unknown key or malformed override."""
+
+class OpenSection(dict):
+    """A config section that takes any sub-keys (see :func:`open_section`). Merging keeps it open; copies stay
+    open; pickled (checkpoints) and dumped (YAML) it is a plain dict."""
+
+    def __copy__(self) -> OpenSection:
+        return OpenSection(self)
+
+    def __deepcopy__(self, memo: dict) -> OpenSection:
+        return OpenSection(copy.deepcopy(dict(self), memo))
+
+    def __reduce__(self):
+        return dict, (dict(self),)
+
+
+def open_section(**defaults: Any) -> OpenSection:
+    """A default section whose keys are not listed here: e.g. ``"engine": open_section()`` for the overrides
+    of ``fusion.engine.default_conf``, which the engine checks strictly when it is built."""
+    return OpenSection(defaults)
+
+
+def _merge_open(base: Mapping[str, Any], update: Mapping[str, Any]) -> dict:
+    out = copy.deepcopy(dict(base))
+    for k, v in update.items():
+        both = isinstance(out.get(k), Mapping) and isinstance(v, Mapping)
+        out[k] = _merge_open(out[k], v) if both else copy.deepcopy(v)
+    return out
 
 
 def merge_strict(base: Mapping[str, Any], update: Mapping[str, Any], path: str = "") -> dict:
-    """Recursively merge ``update`` into a copy of ``base``; unknown keys raise.
+    """Recursively merge ``update`` into a copy of ``base``; a key ``base`` does not have raises
+    :class:`ConfigError` naming its dotted path (``path`` is the prefix of ``base``'s keys).
 
-    A base value of ``None`` or an empty dict accepts any sub-keys.
+    A dict in ``base`` is merged key by key, an empty one included (it has no keys); an
+    :class:`OpenSection` takes any sub-keys; any other value (``None`` too) is replaced.
     """
     out = copy.deepcopy(dict(base))
     for k, v in update.items():
         where = f"{path}{k}"
         if k not in out:
             raise ConfigError(f"unknown config key {where!r}; known: {sorted(out)}")
-        if isinstance(out[k], Mapping) and out[k] and isinstance(v, Mapping):
+        if isinstance(out[k], OpenSection) and isinstance(v, Mapping):
+            out[k] = OpenSection(_merge_open(out[k], v))
+        elif isinstance(out[k], Mapping) and isinstance(v, Mapping):
             out[k] = merge_strict(out[k], v, where + ".")
         else:
             out[k] = copy.deepcopy(v)
@@ -74,4 +109,11 @@ def load_config(defaults: Mapping[str, Any], path: str | Path | None = None,
 
 def dump_config(conf: Mapping[str, Any], path: str | Path) -> None:
     with open(path, "w") as f:
-        yaml.safe_dump(dict(conf), f, sort_keys=False)
+        yaml.safe_dump(_plain(conf), f, sort_keys=False)
+
+
+def _plain(value: Any) -> Any:
+    """Nested mappings (open sections included) as plain dicts, which ``yaml.safe_dump`` writes."""
+    if isinstance(value, Mapping):
+        return {k: _plain(v) for k, v in value.items()}
+    return [_plain(v) for v in value] if isinstance(value, list | tuple) else value

@@ -26,7 +26,6 @@ import json
 import logging
 import math
 import os
-import socket
 import sys
 import threading
 import time
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from .config import load_config, merge_strict
+from .config import load_config, merge_strict, open_section
 from .paths import data_dir, weights_dir
 
 VEHICLE = "car1"
@@ -53,7 +52,7 @@ DEFAULT_CONF: dict[str, Any] = {
         "gps_rate_hz": None,     # None: the camera rate (fusion attaches a fix to a frame within 0.1 s)
         "size": None,            # camera image WxH; None: the rig's CPU default (320x96)
         "road_margin_m": 80.0,   # roads this far inside the 400-m town: the 82-m satellite patch stays on the map
-        "overrides": {},         # any further `pureacl sim` config keys (nested)
+        "overrides": open_section(),  # any further `pureacl sim` config keys (nested)
     },
     "data": {"root": None},      # cache root of generated towns; None: $PUREACL_DATA/demo or ./data/demo
     "model": {"checkpoint": None},   # None: the shipped weights pureacl/weights/pureacl_front.pt
@@ -241,12 +240,6 @@ def _quiet_service_warnings() -> Iterator[None]:
         yield
     finally:
         logger.setLevel(level)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journal: Path) -> dict:
@@ -469,7 +462,7 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
     service used (``init`` of its pose/visual message)."""
     import torch
 
-    from service.drive import events
+    from service.drive_events import events
     from service.localizer import patch_geometry
     from service.vehicles import load_vehicle_setup
 
@@ -596,6 +589,8 @@ def run_demo(conf: dict, out: str | Path = "runs/demo", progress: bool = True) -
         print(f"[demo] {'reused' if reused else 'generated'} town seed {sim['seed']} ({folder}): drive {drive.name}, "
               f"{n} frames at {sim['drive']['rate_hz']:g} Hz, GPS {sim['gps']['rate_hz']:g} Hz, "
               f"odometry {sim['odom']['rate_hz']:g} Hz", flush=True)
+    from service.zconf import free_port
+
     journal = _fresh(out / "service_journal.sqlite")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     svc_conf = service_conf(conf, drive, checkpoint, endpoint, journal)

@@ -9,6 +9,7 @@ Importable entry points (the CLIs ``pureacl serve|replay|echo`` are thin shims o
 - :func:`service.echo.collect_poses`, :class:`service.echo.PoseCollector`, :func:`service.echo.write_tum`,
   :func:`service.echo.query_json` (status / trajectory queryables)
 - :func:`service.offline.process_drive` (the same processing without zenoh)
+- :func:`service.factories.build_processor` (one vehicle's processor, as both of the above build it)
 - :func:`service.zconf.client_conf` / :func:`service.zconf.make_zenoh_config`
 
 Nothing is imported here, so ``import service`` stays light.

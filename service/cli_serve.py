@@ -14,9 +14,10 @@ import signal
 import sys
 import threading
 
-from pureacl.config import ConfigError
+from pureacl.errors import ConfigError
 
 from .config import DEFAULT_CONFIG_PATH, load_service_config
+from .factories import LocalizerFactory
 from .server import run_service
 
 
@@ -38,7 +39,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. journal.path=j.sqlite)")
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, localizer_factory: LocalizerFactory | None = None) -> int:
+    """Serve until SIGINT or SIGTERM; ``localizer_factory``: the caller's localizers (default: PureACL only)."""
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     update: dict = {"zenoh": {}}
     for key, val in (("mode", args.mode), ("connect", args.connect), ("listen", args.listen),
@@ -50,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, lambda *_: stop.set())
     try:
         conf = load_service_config(args.config, args.overrides, update, vehicles=one_vehicle(args))
-        status = run_service(conf, stop)
+        status = run_service(conf, stop, localizer_factory=localizer_factory)
     except (ConfigError, FileNotFoundError) as e:  # a setup problem, not a crash: say what to fix
         print(f"pureacl serve: {e}", file=sys.stderr)
         return 2

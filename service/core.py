@@ -15,17 +15,19 @@ import time
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import torch
 
-from pureacl.geometry import GeoOrigin, Pose2
+from pureacl.geometry import GeoOrigin
 
 from .journal import Journal
 from .localizer import Localizer
-from .protocol import BadInput, GpsMsg, OdomMsg, OdomPoseMsg
+from .protocol import BadInput, ErrorCode, FrameError, GpsMsg, InternalError, OdomMsg, OdomPoseMsg, ServiceError
 from .provisional import ProvisionalPose
+
+if TYPE_CHECKING:  # gtsam only where an engine is built (service.factories)
+    from fusion.engine import FusionEngine
 
 log = logging.getLogger(__name__)
 
@@ -49,10 +51,11 @@ class StreamClock:
     def check(self, stream: str, stamp: float) -> None:
         prev = self.last.get(stream)
         if prev is not None and stamp <= prev:
-            raise BadInput("stamp_backwards", f"{stream} stamp {stamp:.6f} is not after the previous {prev:.6f}")
+            raise BadInput(ErrorCode.STAMP_BACKWARDS,
+                           f"{stream} stamp {stamp:.6f} is not after the previous {prev:.6f}")
         if self.newest is not None and stamp > self.newest + self.max_future_s:
-            raise BadInput("stamp_future", f"{stream} stamp {stamp:.3f} lies {stamp - self.newest:.1f} s after the "
-                                           f"newest stamp (limit {self.max_future_s} s)")
+            raise BadInput(ErrorCode.STAMP_FUTURE, f"{stream} stamp {stamp:.3f} lies {stamp - self.newest:.1f} s "
+                                                   f"after the newest stamp (limit {self.max_future_s} s)")
 
     def accept(self, stream: str, stamp: float) -> None:
         self.last[stream] = stamp
@@ -76,8 +79,9 @@ class VehicleProcessor:
             the provisional pose (GPS + odometry) when its standard deviations are within these; None: never.
     """
 
-    def __init__(self, name: str, engine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
-                 max_future_s: float = 60.0, visual_every: int = 1, engine_factory: Callable[[], Any] | None = None,
+    def __init__(self, name: str, engine: FusionEngine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
+                 max_future_s: float = 60.0, visual_every: int = 1,
+                 engine_factory: Callable[[], FusionEngine] | None = None,
                  startup_prior: tuple[float, float] | None = None):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
         self.visual_every = max(1, int(visual_every))
@@ -87,7 +91,7 @@ class VehicleProcessor:
         self._gps_waiting: list[float] = []  # stamps of GPS fixes newer than the newest frame
         self.engine_factory = engine_factory
         self.pending: list[Output] = []  # outputs recovered by a rebuild, published by the caller
-        self.frame_errors: list[BadInput] = []  # localizer errors of fused frames (pop_errors)
+        self.frame_errors: list[ServiceError] = []  # localizer errors of fused frames (pop_errors)
         self._key_map: dict[int, int] = {}  # journaled frame key -> engine key (differ only after a rebuild gap)
         self.last_localize_ms = 0.0
         self.n_frames = 0  # frames added to the engine (journaled ones included)
@@ -153,23 +157,23 @@ class VehicleProcessor:
                 self.clock.accept("frame", stamp)
                 self.n_sets += 1
         elif t == "visual":
-            self.engine.add_visual(self._key_map.get(rec["key"], rec["key"]), _pose2(rec["pose"]),
+            self.engine.add_visual(self._key_map.get(rec["key"], rec["key"]), np.asarray(rec["pose"], float),
                                    np.asarray(rec["cov_map"], float), bool(rec["converged"]), rec.get("quality"))
 
-    def _recover(self, err: Exception) -> BadInput:
+    def _recover(self, err: Exception) -> InternalError:
         """After an engine exception: rebuild the engine from the journal (if possible)."""
         log.error("fusion engine of %s failed: %s: %s", self.name, type(err).__name__, err)
         self.counters["engine_failures"] += 1
         if self.engine_factory is None:
-            return BadInput("internal", f"fusion failed: {type(err).__name__}: {err}")
+            return InternalError(f"fusion failed: {type(err).__name__}: {err}")
         self.engine = self.engine_factory()
         self.clock = StreamClock(self.clock.max_future_s)
         self.n_frames, self.n_sets, self._key_map, self._gps_waiting = 0, 0, {}, []
         self.provisional = ProvisionalPose()
         self.pending += self.restore()
         self.counters["engine_rebuilds"] += 1
-        return BadInput("internal", f"fusion failed ({type(err).__name__}: {err}); the measurement was dropped "
-                                    "and the engine rebuilt from the journal")
+        return InternalError(f"fusion failed ({type(err).__name__}: {err}); the measurement was dropped and the "
+                             "engine rebuilt from the journal")
 
     def pop_pending(self) -> list[Output]:
         out, self.pending = self.pending, []
@@ -194,7 +198,7 @@ class VehicleProcessor:
     def _guarded(self, fn, *args):
         try:
             return fn(*args)
-        except BadInput:
+        except ServiceError:
             raise
         except Exception as e:  # engine (or localizer) bug: keep serving on a consistent engine
             raise self._recover(e) from None
@@ -248,7 +252,7 @@ class VehicleProcessor:
         self.n_sets += 1
         outs = []
         if visual is not None:
-            gate = self.engine.add_visual(key, _pose2(visual.pose), visual.cov_map, visual.converged, visual.quality)
+            gate = self.engine.add_visual(key, visual.pose, visual.cov_map, visual.converged, visual.quality)
             outs.append(Output("pose/visual", self._visual_body(stamp, visual, T_init, gate)))
         else:
             self.counters["frames_without_prior"] += 1
@@ -266,7 +270,7 @@ class VehicleProcessor:
         certain enough (``startup_prior``); None: PureACL does not run for this set."""
         pred = self.engine.predict(stamp)
         if pred is not None:
-            return pred[0].data.detach().double().cpu().numpy().reshape(3)
+            return pred[0]
         if self.startup_prior is None:
             return None
         pose, cov = self.provisional.pose(stamp)
@@ -295,23 +299,23 @@ class VehicleProcessor:
         try:
             res = self.localizer.localize(images, T_init, stamp)
             if not (np.isfinite(res.pose).all() and np.isfinite(res.cov_map).all()):
-                raise BadInput("nonfinite", f"PureACL returned a non-finite pose {np.asarray(res.pose).tolist()} "
-                                            "or covariance; the result is rejected and the set fused from odometry "
-                                            "and GPS")
+                raise FrameError(ErrorCode.NONFINITE, f"PureACL returned a non-finite pose "
+                                                      f"{np.asarray(res.pose).tolist()} or covariance; the result is "
+                                                      "rejected and the set fused from odometry and GPS")
             return res
-        except BadInput as e:  # e.g. map_coverage
+        except ServiceError as e:  # e.g. map_coverage
             err = e
         except Exception as e:  # a localizer failure leaves the engine untouched: no rebuild
-            err = BadInput("internal", f"localizer failed: {type(e).__name__}: {e}")
+            err = FrameError(ErrorCode.INTERNAL, f"localizer failed: {type(e).__name__}: {e}")
         finally:
             self.last_localize_ms = 1e3 * (time.perf_counter() - t0)
         self.counters["localize_errors"] += 1
         self.frame_errors.append(err)
         return None
 
-    def pop_errors(self) -> list[BadInput]:
+    def pop_errors(self) -> list[ServiceError]:
         """Per-frame errors (``map_coverage``, ``internal`` localizer failures) of frames that were still
-        fused; the caller publishes them like a raised :class:`BadInput`."""
+        fused; the caller publishes them like a raised :class:`~service.protocol.ServiceError`."""
         out, self.frame_errors = self.frame_errors, []
         return out
 
@@ -328,7 +332,7 @@ class VehicleProcessor:
         est = self.engine.estimate(key)
         if est is None:
             return None
-        x, y, yaw = (float(v) for v in est[0].data.detach().double().cpu().reshape(3))
+        x, y, yaw = (float(v) for v in est[0])
         cov = np.asarray(est[1], float)
         if not (np.isfinite([x, y, yaw]).all() and np.isfinite(cov).all()):
             return None
@@ -376,10 +380,6 @@ class VehicleProcessor:
             stamps, poses = self.trajectory_snapshot
         return {"type": "trajectory", "vehicle": self.name, "frame": "enu", "origin": self.origin.to_dict(),
                 "poses": [[float(s), *(float(v) for v in p)] for s, p in zip(stamps, poses)]}
-
-
-def _pose2(xyyaw) -> Pose2:
-    return Pose2(torch.as_tensor(np.asarray(xyyaw, np.float64)))
 
 
 def _finite(v) -> float | None:

@@ -12,10 +12,10 @@ from typing import Protocol
 import numpy as np
 
 from pureacl import model as pmodel
-from pureacl.data.tiles import MapCoverageError
+from pureacl.errors import MapCoverageError
 from pureacl.model import CameraRig, FrameFix, FrameLocalizer
 
-from .protocol import BadInput
+from .protocol import ErrorCode, FrameError
 
 # the vehicle's cameras and PureACL's per-frame answer are the library's own types
 Rig = CameraRig
@@ -39,7 +39,8 @@ class ModelLocalizer:
             return self.frame.localize(images, T_init)
         except (MapCoverageError, OSError) as err:  # no tiles under the patch, or unreadable ones
             e, n = float(T_init[0]), float(T_init[1])
-            raise BadInput("map_coverage", f"satellite map does not cover ENU ({e:.1f}, {n:.1f}) m: {err}") from None
+            raise FrameError(ErrorCode.MAP_COVERAGE,
+                             f"satellite map does not cover ENU ({e:.1f}, {n:.1f}) m: {err}") from None
 
 
 def patch_geometry(localizer_conf: dict, rig_kind: str) -> tuple[int, float]:

@@ -9,18 +9,20 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.drive import find_drive
+
 from .config import load_service_config
 from .core import Output, VehicleProcessor
-from .drive import events, find_drive
+from .drive_events import events
+from .factories import EngineFactory, LocalizerFactory, build_processor
 from .journal import Journal
-from .protocol import BadInput, GpsMsg, Limits, OdomMsg, decode_image
+from .protocol import GpsMsg, Limits, OdomMsg, ServiceError, decode_image
 from .replay import image_payload
-from .server import build_processor
 from .vehicles import load_vehicle_setup
 
 
 def feed_sensor(proc: VehicleProcessor, ev) -> bool:
-    """Give an odometry or GPS event of a drive log (:func:`service.drive.events`) to ``proc``;
+    """Give an odometry or GPS event of a drive log (:func:`service.drive_events.events`) to ``proc``;
     returns False, doing nothing, for a camera event."""
     d = ev.data
     if ev.kind == "odom":
@@ -40,7 +42,8 @@ def camera_images(ev, limits: Limits, encoding: str = "jpeg") -> dict:
 
 
 def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = "car1", drive: str | None = None,
-                  max_frames: int | None = None, localizer_factory=None, engine_factory=None,
+                  max_frames: int | None = None, localizer_factory: LocalizerFactory | None = None,
+                  engine_factory: EngineFactory | None = None,
                   encoding: str = "jpeg") -> dict:
     """Run one vehicle's processing over a drive log in stamp order, every frame, no drops.
 
@@ -67,7 +70,7 @@ def process_drive(dataset: str | Path, conf: dict | None = None, vehicle: str = 
                 outs: list[Output] = proc.on_camera_set(ev.stamp, camera_images(ev, limits, encoding))
                 fused += [o.body for o in outs if o.stream == "pose/fused"]
                 visual += [o.body for o in outs if o.stream == "pose/visual"]
-        except BadInput as e:
+        except ServiceError as e:  # a rejected input or an engine failure, as the service reports them
             errors.append(e.code)
         errors += [e.code for e in proc.pop_errors()]   # PureACL failures of frames that were still fused
     stamps, poses = proc.engine.trajectory()

@@ -16,10 +16,13 @@ import math
 import re
 import struct
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
 import cv2
 import numpy as np
+
+from pureacl.errors import PureACLError
 
 SCHEMA_VERSION = 1
 MAX_JSON_DEPTH = 8  # deepest nesting a header may have (a 3x3 matrix inside an object is 3)
@@ -27,20 +30,51 @@ RAW_ENCODINGS = {"rgb8": 3, "bgr8": 3, "mono8": 1}
 CODED_ENCODINGS = ("jpeg", "png")
 
 
-class BadInput(ValueError):
-    """A rejected input message; ``code`` is one of :data:`ERROR_CODES`."""
+class ErrorCode(StrEnum):
+    """The ``code`` of an error message (str-valued: on the wire it is the plain string)."""
 
-    def __init__(self, code: str, message: str):
-        super().__init__(f"{code}: {message}")
-        self.code = code
+    OVERSIZED = "oversized"
+    SCHEMA_VERSION = "schema_version"
+    MALFORMED = "malformed"
+    IMAGE_DECODE = "image_decode"
+    IMAGE_SIZE = "image_size"
+    IMAGE_ENCODING = "image_encoding"
+    GPS_RANGE = "gps_range"
+    NONFINITE = "nonfinite"
+    STAMP_BACKWARDS = "stamp_backwards"
+    STAMP_FUTURE = "stamp_future"
+    UNKNOWN_CAMERA = "unknown_camera"
+    UNKNOWN_VEHICLE = "unknown_vehicle"
+    MAP_COVERAGE = "map_coverage"
+    INTERNAL = "internal"
+
+
+ERROR_CODES = tuple(c.value for c in ErrorCode)
+
+
+class ServiceError(PureACLError):
+    """An error the service answers on ``<prefix>/<vehicle>/errors``: an :class:`ErrorCode` and a message."""
+
+    def __init__(self, code: ErrorCode | str, message: str):
+        self.code = ErrorCode(code)
         self.message = message
+        super().__init__(f"{self.code}: {message}")
 
 
-ERROR_CODES = (
-    "oversized", "schema_version", "malformed", "image_decode", "image_size", "image_encoding",
-    "gps_range", "nonfinite", "stamp_backwards", "stamp_future", "unknown_camera", "unknown_vehicle",
-    "map_coverage", "internal",
-)
+class BadInput(ServiceError, ValueError):
+    """A rejected input message (malformed, out of range, out of order, unknown key)."""
+
+
+class FrameError(ServiceError):
+    """PureACL gave no fix for one camera set (``map_coverage``, ``nonfinite``, a failing localizer); the set is
+    still fused from odometry and GPS."""
+
+
+class InternalError(ServiceError):
+    """A failure inside the service (``internal``), e.g. the fusion engine raised and was rebuilt."""
+
+    def __init__(self, message: str):
+        super().__init__(ErrorCode.INTERNAL, message)
 
 
 # keys ---------------------------------------------------------------------------------------
@@ -100,13 +134,13 @@ def parse_key(prefix: str, key: str) -> tuple[str, str, str | None]:
     stream is ``image``, ``calibration``, ``gps`` or ``odom``; raises :class:`BadInput`.
     """
     if not key.startswith(prefix + "/"):
-        raise BadInput("malformed", f"key {key!r} is not under {prefix!r}")
+        raise BadInput(ErrorCode.MALFORMED, f"key {key!r} is not under {prefix!r}")
     parts = key[len(prefix) + 1:].split("/")
     if len(parts) == 2 and parts[1] in ("gps", "odom"):
         return parts[0], parts[1], None
     if len(parts) == 4 and parts[1] == "camera" and parts[3] in ("image", "calibration"):
         return parts[0], parts[3], parts[2]
-    raise BadInput("malformed", f"key {key!r} is not an input stream")
+    raise BadInput(ErrorCode.MALFORMED, f"key {key!r} is not an input stream")
 
 
 # framing ------------------------------------------------------------------------------------
@@ -120,25 +154,26 @@ def unpack(payload: bytes, expect_type: str, max_bytes: int) -> tuple[dict[str, 
     """Wire bytes -> (header, body); checks size, JSON (nesting at most :data:`MAX_JSON_DEPTH`),
     schema version (an integer, never a bool) and type."""
     if len(payload) > max_bytes:
-        raise BadInput("oversized", f"{expect_type} payload of {len(payload)} bytes exceeds the limit {max_bytes}")
+        raise BadInput(ErrorCode.OVERSIZED,
+                       f"{expect_type} payload of {len(payload)} bytes exceeds the limit {max_bytes}")
     head, _, body = bytes(payload).partition(b"\n")
     depth = json_depth(head)
     if depth > MAX_JSON_DEPTH:
-        raise BadInput("malformed", f"{expect_type} header nests {depth} levels deep (limit {MAX_JSON_DEPTH})")
+        raise BadInput(ErrorCode.MALFORMED, f"{expect_type} header nests {depth} levels deep (limit {MAX_JSON_DEPTH})")
     try:
         header = json.loads(head.decode("utf-8"), parse_constant=_reject_constant)
     except BadInput:
         raise
     except (UnicodeDecodeError, json.JSONDecodeError, ValueError, RecursionError) as e:
-        raise BadInput("malformed", f"{expect_type} header is not JSON: {e}") from None
+        raise BadInput(ErrorCode.MALFORMED, f"{expect_type} header is not JSON: {e}") from None
     if not isinstance(header, dict):
-        raise BadInput("malformed", f"{expect_type} header is not a JSON object")
+        raise BadInput(ErrorCode.MALFORMED, f"{expect_type} header is not a JSON object")
     schema = header.get("schema")
     if type(schema) is not int or schema != SCHEMA_VERSION:
-        raise BadInput("schema_version", f"{expect_type} has schema version {schema!r}, "
-                                         f"this service speaks {SCHEMA_VERSION} (an integer)")
+        raise BadInput(ErrorCode.SCHEMA_VERSION, f"{expect_type} has schema version {schema!r}, "
+                                                 f"this service speaks {SCHEMA_VERSION} (an integer)")
     if header.get("type") != expect_type:
-        raise BadInput("malformed", f"expected type {expect_type!r}, got {header.get('type')!r}")
+        raise BadInput(ErrorCode.MALFORMED, f"expected type {expect_type!r}, got {header.get('type')!r}")
     return header, body
 
 
@@ -156,16 +191,16 @@ def json_depth(text: bytes) -> int:
 
 
 def _reject_constant(name: str) -> float:
-    raise BadInput("nonfinite", f"non-finite number {name} in message")
+    raise BadInput(ErrorCode.NONFINITE, f"non-finite number {name} in message")
 
 
 def _number(header: dict, key: str, what: str) -> float:
     value = header.get(key)
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise BadInput("malformed", f"{what}.{key} must be a number, got {value!r}")
+        raise BadInput(ErrorCode.MALFORMED, f"{what}.{key} must be a number, got {value!r}")
     value = float(value)
     if not math.isfinite(value):
-        raise BadInput("nonfinite", f"{what}.{key} is {value}")
+        raise BadInput(ErrorCode.NONFINITE, f"{what}.{key} is {value}")
     return value
 
 
@@ -178,24 +213,25 @@ def _strict_array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
     rows = value if isinstance(value, list) else None
     if rows is None or len(rows) != shape[0] or not all(
             isinstance(r, list) and len(r) == shape[1] and all(_is_number(v) for v in r) for r in rows):
-        raise BadInput("malformed", f"{what} must be a {shape[0]}x{shape[1]} list of numbers, got {value!r:.80}")
+        raise BadInput(ErrorCode.MALFORMED,
+                       f"{what} must be a {shape[0]}x{shape[1]} list of numbers, got {value!r:.80}")
     m = np.asarray(rows, dtype=np.float64)
     if not np.isfinite(m).all():
-        raise BadInput("nonfinite", f"{what} has non-finite entries")
+        raise BadInput(ErrorCode.NONFINITE, f"{what} has non-finite entries")
     return m
 
 
 def _integer(header: dict, key: str, what: str) -> int:
     value = header.get(key)
     if type(value) is not int:
-        raise BadInput("malformed", f"{what}.{key} must be an integer, got {value!r}")
+        raise BadInput(ErrorCode.MALFORMED, f"{what}.{key} must be an integer, got {value!r}")
     return value
 
 
 def _matrix(header: dict, key: str, n: int, what: str) -> np.ndarray:
     m = _strict_array(header.get(key), (n, n), f"{what}.{key}")
     if not np.allclose(m, m.T, atol=1e-9) or np.linalg.eigvalsh(m).min() <= 0:
-        raise BadInput("malformed", f"{what}.{key} is not symmetric positive definite")
+        raise BadInput(ErrorCode.MALFORMED, f"{what}.{key} is not symmetric positive definite")
     return m
 
 
@@ -281,14 +317,14 @@ def parse_image_header(payload: bytes, limits: Limits) -> tuple[dict[str, Any], 
     header["stamp"] = _number(header, "stamp", "image")
     camera = header.get("camera")
     if not isinstance(camera, str) or not camera:
-        raise BadInput("malformed", "image.camera must be a non-empty string")
+        raise BadInput(ErrorCode.MALFORMED, "image.camera must be a non-empty string")
     w, h = _integer(header, "width", "image"), _integer(header, "height", "image")
     if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side):
-        raise BadInput("image_size", f"image size {w}x{h} outside 1..{limits.max_image_side}")
+        raise BadInput(ErrorCode.IMAGE_SIZE, f"image size {w}x{h} outside 1..{limits.max_image_side}")
     enc = header.get("encoding")
     if enc not in RAW_ENCODINGS and enc not in CODED_ENCODINGS:
-        raise BadInput("image_encoding", f"unknown image encoding {enc!r}; use one of "
-                                         f"{sorted(RAW_ENCODINGS) + list(CODED_ENCODINGS)}")
+        raise BadInput(ErrorCode.IMAGE_ENCODING, f"unknown image encoding {enc!r}; use one of "
+                                                 f"{sorted(RAW_ENCODINGS) + list(CODED_ENCODINGS)}")
     return header, body
 
 
@@ -300,30 +336,31 @@ def check_image_body(header: dict[str, Any], body: bytes) -> None:
     if enc in RAW_ENCODINGS:
         c = RAW_ENCODINGS[enc]
         if len(body) != w * h * c:
-            raise BadInput("image_size", f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
+            raise BadInput(ErrorCode.IMAGE_SIZE,
+                           f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
         return
     if not body:
-        raise BadInput("image_decode", f"{enc} image has no body (the header must be followed by a newline "
-                                       "and the coded file)")
+        raise BadInput(ErrorCode.IMAGE_DECODE, f"{enc} image has no body (the header must be followed by a newline "
+                                               "and the coded file)")
     _check_coded_markers(body, enc)
     size = _png_size(body) if enc == "png" else _jpeg_size(body)
     if size != (w, h):
-        raise BadInput("image_size", f"{enc} body is {size[0]}x{size[1]}, header says {w}x{h}")
+        raise BadInput(ErrorCode.IMAGE_SIZE, f"{enc} body is {size[0]}x{size[1]}, header says {w}x{h}")
 
 
 def _check_coded_markers(body: bytes, enc: str) -> None:
     magic = {"jpeg": b"\xff\xd8", "png": b"\x89PNG\r\n\x1a\n"}[enc]
     if not body.startswith(magic):
-        raise BadInput("image_decode", f"body is not a {enc} stream")
+        raise BadInput(ErrorCode.IMAGE_DECODE, f"body is not a {enc} stream")
     if enc == "jpeg" and not body.rstrip(b"\x00").endswith(b"\xff\xd9"):
-        raise BadInput("image_decode", "jpeg stream is truncated (no end-of-image marker)")
+        raise BadInput(ErrorCode.IMAGE_DECODE, "jpeg stream is truncated (no end-of-image marker)")
     if enc == "png" and b"IEND" not in body[-16:]:
-        raise BadInput("image_decode", "png stream is truncated (no IEND chunk)")
+        raise BadInput(ErrorCode.IMAGE_DECODE, "png stream is truncated (no IEND chunk)")
 
 
 def _png_size(body: bytes) -> tuple[int, int]:
     if len(body) < 24 or body[12:16] != b"IHDR":
-        raise BadInput("image_decode", "png stream has no IHDR chunk")
+        raise BadInput(ErrorCode.IMAGE_DECODE, "png stream has no IHDR chunk")
     w, h = struct.unpack(">II", body[16:24])
     return int(w), int(h)
 
@@ -349,7 +386,7 @@ def _jpeg_size(body: bytes) -> tuple[int, int]:
             i += 2
             continue
         i += 2 + struct.unpack(">H", body[i + 2:i + 4])[0]
-    raise BadInput("image_decode", "jpeg stream has no frame header (SOF)")
+    raise BadInput(ErrorCode.IMAGE_DECODE, "jpeg stream has no frame header (SOF)")
 
 
 def decode_image_body(header: dict[str, Any], body: bytes, limits: Limits) -> ImageMsg:
@@ -357,14 +394,15 @@ def decode_image_body(header: dict[str, Any], body: bytes, limits: Limits) -> Im
     enc, w, h = header["encoding"], header["width"], header["height"]
     image = _decode_raw(body, enc, w, h) if enc in RAW_ENCODINGS else _decode_coded(body, enc)
     if image.shape[:2] != (h, w):
-        raise BadInput("image_size", f"image decodes to {image.shape[1]}x{image.shape[0]}, header says {w}x{h}")
+        raise BadInput(ErrorCode.IMAGE_SIZE, f"image decodes to {image.shape[1]}x{image.shape[0]}, header says {w}x{h}")
     return ImageMsg(header["stamp"], header["camera"], image)
 
 
 def _decode_raw(body: bytes, enc: str, w: int, h: int) -> np.ndarray:
     c = RAW_ENCODINGS[enc]
     if len(body) != w * h * c:
-        raise BadInput("image_size", f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
+        raise BadInput(ErrorCode.IMAGE_SIZE,
+                       f"raw {enc} body has {len(body)} bytes, expected {w}x{h}x{c} = {w * h * c}")
     a = np.frombuffer(body, np.uint8).reshape(h, w, c)
     if enc == "mono8":
         return np.repeat(a, 3, axis=2)
@@ -375,7 +413,7 @@ def _decode_coded(body: bytes, enc: str) -> np.ndarray:
     _check_coded_markers(body, enc)
     img = cv2.imdecode(np.frombuffer(body, np.uint8), cv2.IMREAD_COLOR)
     if img is None:
-        raise BadInput("image_decode", f"corrupt {enc} image")
+        raise BadInput(ErrorCode.IMAGE_DECODE, f"corrupt {enc} image")
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
 
@@ -387,15 +425,21 @@ def encode_gps(stamp: float, lat: float, lon: float, alt: float, cov_en) -> byte
 def decode_gps(payload: bytes, limits: Limits) -> GpsMsg:
     """Wire bytes -> :class:`GpsMsg`; rejects NaN/inf and out-of-range fixes."""
     header, _ = unpack(payload, "gps", limits.max_payload_bytes)
+    return gps_from_fields(header)
+
+
+def gps_from_fields(header: dict[str, Any]) -> GpsMsg:
+    """The fields of a GPS message (``stamp``, ``lat``, ``lon``, ``alt``, ``cov`` as nested lists) -> validated
+    :class:`GpsMsg`, whether they came over the wire or from a ROS ``NavSatFix``."""
     stamp = _number(header, "stamp", "gps")
     lat, lon, alt = (_number(header, k, "gps") for k in ("lat", "lon", "alt"))
     if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-        raise BadInput("gps_range", f"gps lat/lon ({lat}, {lon}) out of range")
+        raise BadInput(ErrorCode.GPS_RANGE, f"gps lat/lon ({lat}, {lon}) out of range")
     if not (-1000.0 <= alt <= 20000.0):
-        raise BadInput("gps_range", f"gps alt {alt} m out of range [-1000, 20000]")
+        raise BadInput(ErrorCode.GPS_RANGE, f"gps alt {alt} m out of range [-1000, 20000]")
     cov = _matrix(header, "cov", 2, "gps")
     if np.sqrt(np.diag(cov)).max() > 1e4:
-        raise BadInput("gps_range", "gps standard deviation above 10 km")
+        raise BadInput(ErrorCode.GPS_RANGE, "gps standard deviation above 10 km")
     return GpsMsg(stamp, lat, lon, alt, cov)
 
 
@@ -416,21 +460,27 @@ def decode_odom(payload: bytes, limits: Limits) -> OdomMsg | OdomPoseMsg:
     """Wire bytes -> :class:`OdomMsg` (twist form: forward speed and yaw rate with variances, the default)
     or :class:`OdomPoseMsg` (``"form": "pose"``: x, y, yaw in the odometry's own frame, optional ``cov``)."""
     header, _ = unpack(payload, "odom", limits.max_payload_bytes)
+    return odom_from_fields(header)
+
+
+def odom_from_fields(header: dict[str, Any]) -> OdomMsg | OdomPoseMsg:
+    """The fields of an odometry message -> validated :class:`OdomMsg` or :class:`OdomPoseMsg`, whether they
+    came over the wire or from a ROS ``nav_msgs/Odometry``."""
     stamp = _number(header, "stamp", "odom")
     form = header.get("form", "twist")
     if form == "pose":
         x, y, yaw = (_number(header, k, "odom") for k in ("x", "y", "yaw"))
         if max(abs(x), abs(y)) > 1e7:
-            raise BadInput("malformed", f"odom pose ({x}, {y}) m out of range")
+            raise BadInput(ErrorCode.MALFORMED, f"odom pose ({x}, {y}) m out of range")
         cov = _matrix(header, "cov", 3, "odom") if header.get("cov") is not None else None
         return OdomPoseMsg(stamp, np.array([x, y, yaw]), cov)
     if form != "twist":
-        raise BadInput("malformed", f"odom.form must be \"twist\" or \"pose\", got {form!r}")
+        raise BadInput(ErrorCode.MALFORMED, f"odom.form must be \"twist\" or \"pose\", got {form!r}")
     v, w, var_v, var_w = (_number(header, k, "odom") for k in ("v", "yaw_rate", "var_v", "var_yaw_rate"))
     if abs(v) > 100.0 or abs(w) > 10.0:
-        raise BadInput("malformed", f"odom speed {v} m/s or yaw rate {w} rad/s out of range")
+        raise BadInput(ErrorCode.MALFORMED, f"odom speed {v} m/s or yaw rate {w} rad/s out of range")
     if var_v <= 0 or var_w <= 0:
-        raise BadInput("malformed", "odom variances must be positive")
+        raise BadInput(ErrorCode.MALFORMED, "odom variances must be positive")
     return OdomMsg(stamp, v, w, var_v, var_w)
 
 
@@ -443,17 +493,17 @@ def decode_calibration(payload: bytes, limits: Limits) -> CalibrationMsg:
     header, _ = unpack(payload, "calibration", limits.max_payload_bytes)
     camera = header.get("camera")
     if not isinstance(camera, str) or not camera:
-        raise BadInput("malformed", "calibration.camera must be a non-empty string")
+        raise BadInput(ErrorCode.MALFORMED, "calibration.camera must be a non-empty string")
     K = _strict_array(header.get("K"), (3, 3), "calibration.K")
     T = _strict_array(header.get("T_cam2body"), (4, 4), "calibration.T_cam2body")
     w, h = _integer(header, "width", "calibration"), _integer(header, "height", "calibration")
     if not (0 < w <= limits.max_image_side and 0 < h <= limits.max_image_side) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise BadInput("malformed", "calibration size or focal length invalid")
+        raise BadInput(ErrorCode.MALFORMED, "calibration size or focal length invalid")
     return CalibrationMsg(camera, K, w, h, T)
 
 
-def encode_error(vehicle: str, code: str, message: str, key: str, stamp: float | None = None) -> bytes:
-    return pack({"type": "error", "vehicle": vehicle, "code": code, "message": message, "key": key,
+def encode_error(vehicle: str, code: ErrorCode | str, message: str, key: str, stamp: float | None = None) -> bytes:
+    return pack({"type": "error", "vehicle": vehicle, "code": ErrorCode(code).value, "message": message, "key": key,
                  "stamp": stamp})
 
 

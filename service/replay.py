@@ -11,8 +11,10 @@ import cv2
 import numpy as np
 import zenoh
 
+from fusion.drive import find_drive
+
 from . import protocol as P
-from .drive import Event, events, find_drive
+from .drive_events import Event, events
 from .zconf import make_zenoh_config
 
 

@@ -4,7 +4,7 @@ rmw_zenoh (Jazzy and later) publishes a topic ``/ns/name`` of type ``pkg/msg/Typ
 ``<domain>/ns/name/pkg::msg::dds_::Type_/RIHS01_<sha256 hex>`` (one leading and trailing ``/``
 stripped from the name) and attaches to every sample the zenoh-ext serialisation of
 ``("sequence_number", int64, "source_timestamp", int64, "source_gid", bytes[16])``: strings
-and byte buffers are LEB128-length-prefixed, integers little-endian.
+and byte buffers are LEB128-length-prefixed, integers little-endian (:class:`Attachment`).
 
 Covariances: ROS ``PoseWithCovarianceStamped`` holds a 6x6 covariance of (x, y, z, rot_x,
 rot_y, rot_z) in the **world** (header) frame, while GTSAM's ``Pose2`` marginals are in the
@@ -21,8 +21,9 @@ from functools import lru_cache
 
 import numpy as np
 from rosbags.typesys import Stores, get_typestore
+from zenoh.ext import Int64, z_serialize
 
-from .protocol import BadInput
+from .protocol import BadInput, ErrorCode
 
 IMAGE = "sensor_msgs/msg/Image"
 NAVSATFIX = "sensor_msgs/msg/NavSatFix"
@@ -101,20 +102,11 @@ def node_name(instance: str) -> str:
 
 
 # attachment ---------------------------------------------------------------------------------
-def _leb128(n: int) -> bytes:
-    out = bytearray()
-    while True:
-        b, n = n & 0x7F, n >> 7
-        out.append(b | (0x80 if n else 0))
-        if not n:
-            return bytes(out)
-
-
 def _read_leb128(buf: bytes, i: int) -> tuple[int, int]:
     n = shift = 0
     while True:
         if i >= len(buf) or shift > 63:
-            raise BadInput("malformed", "truncated rmw_zenoh attachment")
+            raise BadInput(ErrorCode.MALFORMED, "truncated rmw_zenoh attachment")
         b = buf[i]
         n |= (b & 0x7F) << shift
         i, shift = i + 1, shift + 7
@@ -131,28 +123,27 @@ class Attachment:
     source_gid: bytes  # 16 bytes
 
     def encode(self) -> bytes:
-        out = bytearray()
-        for key, value in (("sequence_number", self.sequence_number), ("source_timestamp", self.source_timestamp)):
-            out += _leb128(len(key)) + key.encode() + struct.pack("<q", value)
-        out += _leb128(len("source_gid")) + b"source_gid" + _leb128(len(self.source_gid)) + self.source_gid
-        return bytes(out)
+        return z_serialize(("sequence_number", Int64(self.sequence_number), "source_timestamp",
+                            Int64(self.source_timestamp), "source_gid", bytes(self.source_gid))).to_bytes()
 
     @classmethod
     def decode(cls, buf: bytes) -> Attachment:
+        """Bounds-checked by hand: ``zenoh.ext.z_deserialize`` aborts the whole process (a Rust allocation
+        failure, not an exception) on a length prefix of petabytes, so it must never see untrusted bytes."""
         buf, i, values = bytes(buf), 0, []
         for key in ("sequence_number", "source_timestamp", "source_gid"):
             n, i = _read_leb128(buf, i)
             if buf[i:i + n] != key.encode():
-                raise BadInput("malformed", f"rmw_zenoh attachment lacks {key!r}")
+                raise BadInput(ErrorCode.MALFORMED, f"rmw_zenoh attachment lacks {key!r}")
             i += n
             if key == "source_gid":
                 n, i = _read_leb128(buf, i)
                 if n != GID_SIZE or i + n > len(buf):
-                    raise BadInput("malformed", "rmw_zenoh attachment gid must have 16 bytes")
+                    raise BadInput(ErrorCode.MALFORMED, "rmw_zenoh attachment gid must have 16 bytes")
                 values.append(buf[i:i + n])
             else:
                 if i + 8 > len(buf):
-                    raise BadInput("malformed", "truncated rmw_zenoh attachment")
+                    raise BadInput(ErrorCode.MALFORMED, "truncated rmw_zenoh attachment")
                 values.append(struct.unpack_from("<q", buf, i)[0])
                 i += 8
         return cls(*values)
@@ -212,7 +203,7 @@ def _deser(buf: bytes, msgtype: str):
     try:
         return typestore().deserialize_cdr(bytes(buf), msgtype)
     except Exception as e:  # rosbags raises assorted errors on bad CDR
-        raise BadInput("malformed", f"bad CDR for {msgtype}: {type(e).__name__}: {e}") from None
+        raise BadInput(ErrorCode.MALFORMED, f"bad CDR for {msgtype}: {type(e).__name__}: {e}") from None
 
 
 # messages -----------------------------------------------------------------------------------
@@ -229,9 +220,9 @@ def cdr_to_image(buf: bytes) -> tuple[float, str, np.ndarray]:
     m = _deser(buf, IMAGE)
     channels = {"rgb8": 3, "bgr8": 3, "mono8": 1}.get(m.encoding)
     if channels is None:
-        raise BadInput("image_encoding", f"ROS image encoding {m.encoding!r} unsupported (rgb8, bgr8, mono8)")
+        raise BadInput(ErrorCode.IMAGE_ENCODING, f"ROS image encoding {m.encoding!r} unsupported (rgb8, bgr8, mono8)")
     if m.step < m.width * channels or len(m.data) != m.step * m.height or m.width == 0 or m.height == 0:
-        raise BadInput("image_size", f"ROS image {m.width}x{m.height} step {m.step} has {len(m.data)} bytes")
+        raise BadInput(ErrorCode.IMAGE_SIZE, f"ROS image {m.width}x{m.height} step {m.step} has {len(m.data)} bytes")
     a = np.asarray(m.data, np.uint8).reshape(m.height, m.step)[:, :m.width * channels].reshape(m.height, m.width, -1)
     a = np.repeat(a, 3, axis=2) if channels == 1 else (a[..., ::-1] if m.encoding == "bgr8" else a)
     return _stamp(m.header), m.header.frame_id, np.ascontiguousarray(a)
@@ -254,7 +245,7 @@ def cdr_to_navsatfix(buf: bytes) -> tuple[float, float, float, float, np.ndarray
     """CDR ``NavSatFix`` -> (stamp, lat, lon, alt, cov_en [2, 2])."""
     m = _deser(buf, NAVSATFIX)
     if m.status.status < 0:
-        raise BadInput("gps_range", "NavSatFix has no fix (status < 0)")
+        raise BadInput(ErrorCode.GPS_RANGE, "NavSatFix has no fix (status < 0)")
     cov = np.asarray(m.position_covariance, float).reshape(3, 3)[:2, :2]
     return _stamp(m.header), float(m.latitude), float(m.longitude), float(m.altitude), cov
 

@@ -20,70 +20,26 @@ import queue
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 import zenoh
 
 from pureacl.geometry import GeoOrigin
-from pureacl.model import FrameLocalizer, rig_for
 
 from . import protocol as P
 from . import ros2
 from .buffers import CameraSetAssembler, Frame, Ring
 from .core import Output, VehicleProcessor
+from .factories import EngineFactory, LocalizerFactory, build_processor
 from .journal import Journal
-from .localizer import Localizer, ModelLocalizer, Rig, patch_geometry
-from .synthetic import OracleLocalizer
-from .vehicles import VehicleSetup, load_vehicle_setup, open_vehicle_map
+from .localizer import Rig
+from .protocol import ErrorCode
+from .vehicles import load_vehicle_setup
 from .zconf import endpoints, make_zenoh_config, security_warnings
 
 log = logging.getLogger(__name__)
-
-LocalizerFactory = Callable[[str, VehicleSetup, dict], Localizer]
-EngineFactory = Callable[[str, VehicleSetup, dict], object]
-
-
-def default_engine_factory(name: str, setup: VehicleSetup, conf: dict):
-    from fusion.engine import FusionEngine  # imported here: replay/echo/healthcheck need no gtsam
-
-    return FusionEngine(conf["fusion"], setup.origin)
-
-
-def default_localizer_factory(name: str, setup: VehicleSetup, conf: dict) -> Localizer:
-    if conf["localizer"]["kind"] == "oracle":
-        if setup.drive_dir is None:
-            raise ValueError("localizer.kind oracle needs the vehicle's calibration to be a drive meta.json")
-        return OracleLocalizer(setup.drive_dir, **conf["localizer"]["oracle"])
-    return build_map_localizer(setup, conf)
-
-
-def build_map_localizer(setup: VehicleSetup, conf: dict) -> ModelLocalizer:
-    """PureACL (``localizer.checkpoint`` or the shipped weights for the rig) on patches of the vehicle's map
-    source, whatever it is (XYZ folder, MBTiles, GeoTIFF, URL template: :func:`pureacl.data.maps.open_map`)."""
-    lc = conf["localizer"]
-    if lc["threads"]:
-        torch.set_num_threads(int(lc["threads"]))
-    source = open_vehicle_map(setup, conf)
-    size, mpp = patch_geometry(lc, rig_for(len(setup.rig.names)))
-    return ModelLocalizer(FrameLocalizer.from_checkpoint(lc["checkpoint"], setup.rig, source, setup.origin, size,
-                                                         mpp, lc["device"]))
-
-
-def build_processor(name: str, setup: VehicleSetup, conf: dict, journal: Journal,
-                    localizer_factory: LocalizerFactory | None = None,
-                    engine_factory: EngineFactory | None = None) -> VehicleProcessor:
-    """One vehicle's processor (fusion engine, localizer, journal) as the service builds it; the
-    offline reference (:func:`service.offline.process_drive`) uses the same construction."""
-    make_engine = _bind(engine_factory or default_engine_factory, name, setup, conf)
-    sp = conf["localizer"]["startup_prior"]
-    return VehicleProcessor(name, make_engine(), (localizer_factory or default_localizer_factory)(name, setup, conf),
-                            setup.origin, journal, conf["limits"]["max_future_s"], conf["localizer"]["every_n"],
-                            make_engine, None if sp is None else (sp["max_sigma_xy"], sp["max_sigma_yaw"]))
-
 
 @dataclass
 class _Item:
@@ -132,7 +88,7 @@ class VehicleWorker:
         except Exception as e:  # a bug must not leave the input unanswered (or escape into zenoh's thread)
             log.exception("image on %s", key)
             self.bad_images += 1
-            self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", key, stamp)
+            self.svc.report(self.name, ErrorCode.INTERNAL, f"{type(e).__name__}: {e}", key, stamp)
             return
         self.rings[camera].push(Frame(camera, stamp, (header, body, key, ros), time.monotonic()))
         self.wake.set()
@@ -141,18 +97,18 @@ class VehicleWorker:
         if ros:
             stamp, frame_id, rgb = ros2.cdr_to_image(payload)
             if not math.isfinite(stamp):
-                raise P.BadInput("nonfinite", f"ROS image stamp is {stamp}")
+                raise P.BadInput(ErrorCode.NONFINITE, f"ROS image stamp is {stamp}")
             header = {"stamp": stamp, "camera": camera, "width": rgb.shape[1], "height": rgb.shape[0]}
             body = rgb
         else:
             header, body = P.parse_image_header(payload, self.svc.limits)
             if header["camera"] != camera:
-                raise P.BadInput("unknown_camera", f"image header camera {header['camera']!r} published on the key "
-                                                   f"of camera {camera!r}")
+                raise P.BadInput(ErrorCode.UNKNOWN_CAMERA, f"image header camera {header['camera']!r} published on "
+                                                           f"the key of camera {camera!r}")
         w, h = self.rig.size[camera]
         if (header["width"], header["height"]) != (w, h):
-            raise P.BadInput("image_size", f"camera {camera} image is {header['width']}x{header['height']}, "
-                                           f"calibrated for {w}x{h}")
+            raise P.BadInput(ErrorCode.IMAGE_SIZE, f"camera {camera} image is {header['width']}x{header['height']}, "
+                                                   f"calibrated for {w}x{h}")
         if not ros:
             P.check_image_body(header, body)
         return header, body
@@ -163,12 +119,12 @@ class VehicleWorker:
             fused = self.proc.clock.last.get("frame")
             prev = fused if prev is None else (prev if fused is None else max(prev, fused))
         if prev is not None and stamp <= prev:
-            raise P.BadInput("stamp_backwards", f"camera {camera} image stamp {stamp:.6f} is not after the previous "
-                                                f"{prev:.6f}")
+            raise P.BadInput(ErrorCode.STAMP_BACKWARDS, f"camera {camera} image stamp {stamp:.6f} is not after the "
+                                                        f"previous {prev:.6f}")
         newest, limit = self.proc.clock.newest, self.proc.clock.max_future_s
         if newest is not None and stamp > newest + limit:
-            raise P.BadInput("stamp_future", f"camera {camera} image stamp {stamp:.3f} lies {stamp - newest:.1f} s "
-                                             f"after the newest stamp (limit {limit} s)")
+            raise P.BadInput(ErrorCode.STAMP_FUTURE, f"camera {camera} image stamp {stamp:.3f} lies "
+                                                     f"{stamp - newest:.1f} s after the newest stamp (limit {limit} s)")
 
     def put(self, item: _Item) -> None:
         self.fifo.put(item)
@@ -186,7 +142,7 @@ class VehicleWorker:
                 self._publish(self.proc.pop_pending())
             except Exception as e:  # a bug must not kill the vehicle: report and go on
                 log.exception("worker %s", self.name)
-                self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", self.keys.base)
+                self.svc.report(self.name, ErrorCode.INTERNAL, f"{type(e).__name__}: {e}", self.keys.base)
 
     def _drain_fifo(self) -> None:
         while True:
@@ -196,11 +152,11 @@ class VehicleWorker:
                 return
             try:
                 self._handle(item)
-            except P.BadInput as e:
+            except P.ServiceError as e:  # a rejected input, or an engine failure (rebuilt from the journal)
                 self.svc.report(self.name, e.code, e.message, item.key)
             except Exception as e:  # a bug on one input: answer it on its own key and go on
                 log.exception("worker %s: %s on %s", self.name, item.stream, item.key)
-                self.svc.report(self.name, "internal", f"{type(e).__name__}: {e}", item.key)
+                self.svc.report(self.name, ErrorCode.INTERNAL, f"{type(e).__name__}: {e}", item.key)
 
     def _handle(self, item: _Item) -> None:
         lim = self.svc.limits
@@ -210,20 +166,21 @@ class VehicleWorker:
             self.proc.on_odom(P.decode_odom(item.payload, lim))
         elif item.stream == "calibration":
             self._calibrate(P.decode_calibration(item.payload, lim))
-        elif item.stream == "ros_gps":
+        elif item.stream == "ros_gps":  # validated like a wire message, without a JSON round trip
             stamp, lat, lon, alt, cov = ros2.cdr_to_navsatfix(item.payload)
-            self.proc.on_gps(P.decode_gps(P.encode_gps(stamp, lat, lon, alt, cov), lim))
+            self.proc.on_gps(P.gps_from_fields({"stamp": stamp, "lat": lat, "lon": lon, "alt": alt,
+                                                "cov": cov.tolist()}))
         elif item.stream == "ros_odom":  # nav_msgs/Odometry: its pose (ros2.odom_form pose) or its twist
             o = ros2.cdr_to_odometry(item.payload)
             if self.svc.conf["ros2"]["odom_form"] == "pose":
-                msg = P.encode_odom_pose(o["stamp"], o["x"], o["y"], o["yaw"])
+                fields = {"form": "pose", "stamp": o["stamp"], "x": o["x"], "y": o["y"], "yaw": o["yaw"]}
             else:
-                msg = P.encode_odom(o["stamp"], o["v"], o["yaw_rate"], o["var_v"], o["var_yaw_rate"])
-            self.proc.on_odom(P.decode_odom(msg, lim))
+                fields = {k: o[k] for k in ("stamp", "v", "yaw_rate", "var_v", "var_yaw_rate")}
+            self.proc.on_odom(P.odom_from_fields(fields))
 
     def _calibrate(self, c: P.CalibrationMsg) -> None:
         if c.camera not in self.rig.names:
-            raise P.BadInput("unknown_camera", f"calibration for camera {c.camera!r}; rig has {self.rig.names}")
+            raise P.BadInput(ErrorCode.UNKNOWN_CAMERA, f"calibration for camera {c.camera!r}; rig has {self.rig.names}")
         self.rig.K[c.camera], self.rig.size[c.camera], self.rig.T_cam2body[c.camera] = c.K, (c.width, c.height), \
             c.T_cam2body
         if hasattr(self.proc.localizer, "set_rig"):
@@ -258,7 +215,7 @@ class VehicleWorker:
             self._publish(outs)
             if any(o.stream == "pose/fused" for o in outs):
                 self.latency_ms.append(1e3 * (time.monotonic() - max(f.arrival for f in frames.values())))
-        except P.BadInput as e:
+        except P.ServiceError as e:
             self.svc.report(self.name, e.code, e.message, key, stamp)
         finally:
             for e in self.proc.pop_errors():  # PureACL failed (e.g. map_coverage) but the frame was fused
@@ -270,8 +227,8 @@ class VehicleWorker:
         image = body if ros else P.decode_image_body(header, body, self.svc.limits).image
         w, h = self.rig.size[f.camera]
         if image.shape[:2] != (h, w):
-            raise P.BadInput("image_size", f"camera {f.camera} image is {image.shape[1]}x{image.shape[0]}, "
-                                           f"calibrated for {w}x{h}")
+            raise P.BadInput(ErrorCode.IMAGE_SIZE, f"camera {f.camera} image is {image.shape[1]}x{image.shape[0]}, "
+                                                   f"calibrated for {w}x{h}")
         return image
 
     def _publish(self, outs: list[Output]) -> None:
@@ -282,8 +239,8 @@ class VehicleWorker:
             try:
                 payload = P.pack(o.body)
             except ValueError as e:
-                self.svc.report(self.name, "internal", f"{o.stream} at {o.body.get('stamp')} not published: {e}",
-                                key, o.body.get("stamp"))
+                self.svc.report(self.name, ErrorCode.INTERNAL,
+                                f"{o.stream} at {o.body.get('stamp')} not published: {e}", key, o.body.get("stamp"))
                 continue
             self.svc.session.put(key, payload)
             if o.stream == "pose/fused":
@@ -419,20 +376,22 @@ class Service:
             return
         w = self.workers.get(vehicle)
         if w is None:
-            self.report(vehicle, "unknown_vehicle", f"vehicle {vehicle!r} is not served by instance "
-                                                    f"{self.conf['instance']} (serves {sorted(self.workers)})", key)
+            self.report(vehicle, ErrorCode.UNKNOWN_VEHICLE, f"vehicle {vehicle!r} is not served by instance "
+                                                            f"{self.conf['instance']} (serves {sorted(self.workers)})",
+                        key)
         elif len(payload) > self.limits.max_payload_bytes:
-            self.report(vehicle, "oversized", f"{stream} payload of {len(payload)} bytes exceeds the limit "
-                                              f"{self.limits.max_payload_bytes}", key)
+            self.report(vehicle, ErrorCode.OVERSIZED, f"{stream} payload of {len(payload)} bytes exceeds the limit "
+                                                      f"{self.limits.max_payload_bytes}", key)
         elif stream == "image":
             if camera not in w.rings:
-                self.report(vehicle, "unknown_camera", f"camera {camera!r} is not in the rig {w.rig.names}", key)
+                self.report(vehicle, ErrorCode.UNKNOWN_CAMERA, f"camera {camera!r} is not in the rig {w.rig.names}",
+                            key)
             else:
                 w.put_image(camera, payload, key, ros=False)
         else:
             w.put(_Item(stream, key, payload, camera, time.monotonic()))
 
-    def report(self, vehicle: str, code: str, message: str, key: str, stamp: float | None = None) -> None:
+    def report(self, vehicle: str, code: ErrorCode, message: str, key: str, stamp: float | None = None) -> None:
         """Count, log and publish one rejected input on ``<prefix>/<vehicle>/errors``."""
         self.errors[code] += 1
         if vehicle in self.workers:
@@ -508,10 +467,6 @@ class Service:
         gid = bytes.fromhex(str(self.session.zid()).rjust(32, "0"))[-ros2.GID_SIZE:]
         att = ros2.Attachment(seq + 1, time.time_ns(), gid).encode()
         self.session.put(key, cdr, attachment=att)
-
-
-def _bind(factory: EngineFactory, name: str, setup: VehicleSetup, conf: dict) -> Callable[[], object]:
-    return lambda: factory(name, setup, conf)
 
 
 def _ros_image_cb(w: VehicleWorker, cam: str, key: str):

@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 import yaml
 
-from pureacl.config import ConfigError
 from pureacl.data.maps import MapSource, is_url, map_centre, open_map
+from pureacl.errors import ConfigError
 from pureacl.geometry import GeoOrigin
 
 from .localizer import Rig

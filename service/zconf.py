@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import re
+import socket
 from collections.abc import Mapping
 from typing import Any
 
 import zenoh
 
-from pureacl.config import ConfigError
+from pureacl.errors import ConfigError
 
 LOOPBACK_LISTEN = {"peer": ["tcp/127.0.0.1:0"], "router": ["tcp/127.0.0.1:7447"], "client": []}
 SECURE_PROTOCOLS = ("tls/", "quic/")
@@ -102,3 +103,10 @@ def client_conf(connect: list[str] | None = None, mode: str = "peer", listen: li
     """A ``zenoh`` config section for tools (replay, echo, healthcheck, tests)."""
     return {"mode": mode, "connect": list(connect or []), "listen": list(listen or []), "config_file": None,
             "multicast_scouting": not connect if multicast_scouting is None else multicast_scouting}
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port on ``host`` that is free now (the system's pick), for a fresh loopback endpoint per run."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]

@@ -13,23 +13,20 @@ bilinearly with ``cv2.remap``.
 
 from __future__ import annotations
 
+import functools
 import math
 import sqlite3
-from collections import OrderedDict
 from pathlib import Path
 
 import cv2
 import numpy as np
 import torch
 
+from pureacl.errors import MapCoverageError
 from pureacl.geometry import GeoOrigin, OrthoCamera, mercator_mpp
 from pureacl.geometry.geodesy import TILE_SIZE, global_px_to_latlon, latlon_to_global_px
 
 from .sample import read_rgb_uint8, resample_rgb, write_rgb_uint8
-
-
-class MapCoverageError(LookupError):
-    """The requested area needs tiles that the source does not have."""
 
 
 def _patch_grid(size_px: int, mpp: float, lat: float, lon: float,
@@ -63,7 +60,6 @@ class TileSource:
             raise FileNotFoundError(f"tile source not found: {self.path}")
         self._db = sqlite3.connect(f"file:{self.path}?mode=ro", uri=True, check_same_thread=False) \
             if self.path.is_file() else None
-        self._cache: OrderedDict[tuple[int, int], np.ndarray | None] = OrderedDict()
 
     # tiles ------------------------------------------------------------------------------------
     def _read_tile(self, x: int, y: int) -> np.ndarray | None:
@@ -83,16 +79,17 @@ class TileSource:
 
     def tile(self, x: int, y: int) -> np.ndarray | None:
         """[256, 256, 3] uint8 RGB tile, or None when missing."""
-        key = (x, y)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
+        return self._tiles(x, y)
+
+    @functools.cached_property
+    def _tiles(self):
+        """``(x, y) -> tile``: the ``cache_size`` most recently used tiles kept (a missing tile too, as None)."""
+        return functools.lru_cache(maxsize=self.cache_size)(self._checked_tile)
+
+    def _checked_tile(self, x: int, y: int) -> np.ndarray | None:
         t = self._read_tile(x, y)
         if t is not None and t.shape[:2] != (TILE_SIZE, TILE_SIZE):
             raise ValueError(f"tile {self.zoom}/{x}/{y} is {t.shape[1]}x{t.shape[0]}, expected 256x256")
-        self._cache[key] = t
-        if len(self._cache) > self.cache_size:
-            self._cache.popitem(last=False)
         return t
 
     def _tile_range(self, gx: np.ndarray, gy: np.ndarray) -> tuple[range, range]:

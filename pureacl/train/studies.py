@@ -17,7 +17,7 @@ import torch
 from matplotlib.figure import Figure
 from PIL import Image
 
-from ..config import merge_strict
+from ..config import merge_strict, open_section
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
 from ..model.api import RIGS, model_from_checkpoint, training_data
@@ -48,8 +48,8 @@ DEFAULT_EVAL_CONF: dict[str, Any] = {
     "offset_seed": 1234,             # offsets of splits without frozen offsets (seeded per index)
     "baselines": True,
     "baseline": copy.deepcopy(DEFAULT_BASELINE_CONF),
-    "data": {},                      # dataset-conf overrides over the checkpoint's training data conf
-    "model": {},                     # model-conf overrides at load time (e.g. optimizer.basin.enabled=true)
+    "data": open_section(),          # dataset-conf overrides over the checkpoint's training data conf
+    "model": open_section(),         # model-conf overrides at load time (e.g. optimizer.basin.enabled=true)
     "convergence": {"translation_m": [5.0, 10.0, 15.0], "yaw_deg": [5.0, 15.0, 30.0, 45.0, 60.0],
                     "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
     "figure": {"frames": [0, 1]},

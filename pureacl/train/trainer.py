@@ -26,7 +26,7 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from ..config import dump_config
+from ..config import dump_config, open_section
 from .sampling import ResumableBatchSampler, SeededDataset, steps_per_epoch
 
 DEFAULT_TRAIN_CONF: dict[str, Any] = {
@@ -36,9 +36,9 @@ DEFAULT_TRAIN_CONF: dict[str, Any] = {
         "extra_roots": [],          # more roots of the same layout whose train split is appended
         "train_split": "train",
         "val_split": "val",
-        "conf": {},                 # passed to the dataset (KittiCrossView / FordCrossView conf)
+        "conf": open_section(),     # passed to the dataset (KittiCrossView / FordCrossView conf)
     },
-    "model": {},                    # overrides of PureACL.default_conf
+    "model": open_section(),        # overrides of PureACL.default_conf
     "init_from": None,              # checkpoint whose weights initialise the model (fine-tuning)
     "optim": {
         "lr": 1.0e-4,

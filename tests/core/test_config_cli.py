@@ -1,7 +1,7 @@
 import pytest
 
 from pureacl.cli import main
-from pureacl.config import ConfigError, load_config, parse_overrides
+from pureacl.config import ConfigError, dump_config, load_config, merge_strict, open_section, parse_overrides
 
 DEFAULTS = {"lr": 1e-3, "model": {"width": 16, "levels": 3}, "name": "x"}
 
@@ -17,6 +17,24 @@ def test_unknown_key_raises():
         load_config(DEFAULTS, overrides=["model.widht=3"])
     with pytest.raises(ConfigError):
         parse_overrides(["nokeyvalue"])
+
+
+def test_an_empty_section_has_no_keys_and_an_open_one_any():
+    defaults = {"engine": {}, "extra": open_section(), "ckpt": None}
+    with pytest.raises(ConfigError, match="'engine.lag_ss'"):  # a misspelt key under an empty default
+        merge_strict(defaults, {"engine": {"lag_ss": 3}})
+    conf = load_config(defaults, overrides=["extra.any.depth=1", "extra.other=2", "ckpt.x=1"])
+    assert conf["extra"] == {"any": {"depth": 1}, "other": 2} and conf["ckpt"] == {"x": 1}
+    assert merge_strict(conf, {"extra": {"any": {"more": 3}}})["extra"] == {"any": {"depth": 1, "more": 3}, "other": 2}
+
+
+def test_open_sections_dump_and_pickle_as_plain_dicts(tmp_path):
+    import pickle
+
+    conf = load_config({"extra": open_section()}, overrides=["extra.a=1"])
+    assert type(pickle.loads(pickle.dumps(conf))["extra"]) is dict  # checkpoints load with weights_only
+    dump_config(conf, tmp_path / "c.yaml")
+    assert load_config({"extra": open_section()}, tmp_path / "c.yaml") == {"extra": {"a": 1}}
 
 
 def test_yaml_file(tmp_path):

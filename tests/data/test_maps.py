@@ -16,8 +16,9 @@ import torch
 from pureacl.data.maps import GeoTiffSource, UrlTileSource, XyzSource, map_centre, open_map
 from pureacl.data.tiles import MapCoverageError, TileSource, write_xyz_tiles
 from pureacl.geometry import GeoOrigin, OrthoCamera
+from pureacl.paths import orthophoto_dir
 
-ORTHO = Path(os.environ.get("PUREACL_ORTHOPHOTOS", "../shared/data/orthophotos")).resolve()
+ORTHO = orthophoto_dir()
 LAT0, LON0 = 48.137, 11.575
 
 

@@ -68,7 +68,7 @@ def test_cache_coverage_and_missing_tiles(tiles):
     assert src.covers(ORIGIN.lat, ORIGIN.lon, 40.0)
     assert not src.covers(ORIGIN.lat, ORIGIN.lon, 400.0)
     src.patch(ORIGIN.lat, ORIGIN.lon, 64, 0.2)
-    assert len(src._cache) <= 4
+    assert src._tiles.cache_info().currsize <= 4
     lat, lon, _ = ORIGIN.from_enu(300.0, 0.0)
     with pytest.raises(MapCoverageError, match="missing"):
         src.patch(float(lat), float(lon), 64, 0.2)

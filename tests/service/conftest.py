@@ -2,24 +2,17 @@
 
 from __future__ import annotations
 
-import socket
 import threading
 import time
 
 import pytest
 import zenoh
 
+from pureacl.app.doubles import localizer_factory, write_test_drive
 from service.config import load_service_config
 from service.protocol import decode_json
 from service.server import Service
-from service.synthetic import write_test_drive
-from service.zconf import client_conf, make_zenoh_config
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 
 @pytest.fixture
@@ -69,6 +62,7 @@ def running():
     started: list[Service] = []
 
     def start(conf, **kw) -> Service:
+        kw.setdefault("localizer_factory", localizer_factory)  # the oracle of localizer.kind: oracle
         svc = Service(conf, **kw).start()
         started.append(svc)
         return svc

@@ -183,6 +183,45 @@ def test_attachment_matches_zenoh_ext_serializer():
         ros2.Attachment.decode(ref[:-3])
 
 
+def test_attachment_decoder_survives_a_forged_length():
+    """zenoh.ext.z_deserialize aborts the process on this (a petabyte allocation); ours says malformed."""
+    forged = b"\x0fsequence_number" + bytes(8) + b"\x10source_timestamp" + bytes(8) + b"\x0asource_gid" + \
+        b"\xff\xff\xff\xff\xff\xff\xff\x7f"
+    with pytest.raises(P.BadInput, match="16 bytes"):
+        ros2.Attachment.decode(forged)
+    with pytest.raises(P.BadInput):
+        ros2.Attachment.decode(b"\xff\xff\xff\xff\xff\xff\xff\x7f" + b"x" * 8)
+
+
+def test_error_codes_are_the_wire_strings():
+    assert P.ERROR_CODES == ("oversized", "schema_version", "malformed", "image_decode", "image_size",
+                             "image_encoding", "gps_range", "nonfinite", "stamp_backwards", "stamp_future",
+                             "unknown_camera", "unknown_vehicle", "map_coverage", "internal")
+    body = P.decode_json(P.encode_error("car1", P.ErrorCode.MAP_COVERAGE, "off the map", "k"), "error")
+    assert body["code"] == "map_coverage" and type(body["code"]) is str
+    with pytest.raises(ValueError):
+        P.BadInput("no_such_code", "codes are an enum")
+    assert isinstance(P.InternalError("x"), P.ServiceError) and not isinstance(P.InternalError("x"), P.BadInput)
+
+
+def test_ros_gps_and_odometry_are_validated_like_wire_messages():
+    """The service passes ROS fields to the validators directly: same message, same rejections."""
+    cov = np.array([[4.0, 0.5], [0.5, 9.0]])
+    fix = ros2.cdr_to_navsatfix(ros2.navsatfix_to_cdr(12.5, "gps", 49.0, 8.4, 115.0, cov))
+    direct = P.gps_from_fields({"stamp": fix[0], "lat": fix[1], "lon": fix[2], "alt": fix[3], "cov": fix[4].tolist()})
+    wire = P.decode_gps(P.encode_gps(*fix), LIM)
+    assert direct.stamp == wire.stamp and (direct.lat, direct.lon, direct.alt) == (wire.lat, wire.lon, wire.alt)
+    assert np.array_equal(direct.cov_en, wire.cov_en)
+    with pytest.raises(P.BadInput) as e:
+        P.gps_from_fields({"stamp": 1.0, "lat": 91.0, "lon": 8.4, "alt": 0.0, "cov": cov.tolist()})
+    assert e.value.code == "gps_range"
+    with pytest.raises(P.BadInput) as e:
+        P.odom_from_fields({"stamp": 1.0, "v": math.nan, "yaw_rate": 0.0, "var_v": 0.1, "var_yaw_rate": 0.1})
+    assert e.value.code == "nonfinite"
+    pose = P.odom_from_fields({"form": "pose", "stamp": 2.0, "x": 1.0, "y": 2.0, "yaw": 0.3})
+    assert isinstance(pose, P.OdomPoseMsg) and pose.pose.tolist() == [1.0, 2.0, 0.3]
+
+
 @FUZZ
 @given(st.binary(max_size=120))
 def test_fuzz_ros_decoders(data):

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 
 from fusion.engine import FusionEngine
+from pureacl.app.doubles import OracleLocalizer
 from service.config import load_service_config
 from service.core import VehicleProcessor
-from service.drive import events
+from service.drive_events import events
 from service.journal import Journal
 from service.offline import feed_sensor
-from service.protocol import BadInput
-from service.synthetic import OracleLocalizer
+from service.protocol import ServiceError
 from service.vehicles import load_vehicle_setup
 
 
@@ -48,7 +48,7 @@ def _run(drive, fail_at: int | None):
             if not feed_sensor(proc, ev):
                 outs = proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)}) + proc.pop_pending()
                 fused.update({o.body["stamp"]: o.body for o in outs if o.stream == "pose/fused"})
-        except BadInput as e:
+        except ServiceError as e:
             errors.append(e)
     return proc, errors, fused
 

@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from fusion.drive import find_drive
 from pureacl.paths import data_dir
-from service.drive import find_drive, ground_truth
+from service.drive_events import ground_truth
 from service.echo import PoseCollector, query_json
 from service.offline import process_drive
 from service.replay import replay_drive

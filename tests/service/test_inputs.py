@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
+from pureacl.app.doubles import OracleLocalizer
 from service import protocol as P
-from service.drive import ground_truth
+from service.drive_events import ground_truth
 from service.echo import PoseCollector, query_json
 from service.offline import process_drive
 from service.replay import replay_drive
-from service.synthetic import OracleLocalizer
 
 KEYS = P.Keys("pureacl/v1", "car1")
 LIM = P.Limits(1 << 20, 4096)
@@ -164,9 +164,9 @@ def test_every_camera_set_gets_one_fused_pose_and_provisional_ones_are_honest(dr
 
 def test_first_frame_before_any_gps_is_published_as_unknown(drive1):
     from service.core import VehicleProcessor
+    from service.factories import build_processor
     from service.journal import Journal
     from service.provisional import UNKNOWN_VAR
-    from service.server import build_processor
     from service.vehicles import load_vehicle_setup
 
     conf = _offline_conf(drive1)
@@ -180,10 +180,10 @@ def test_first_frame_before_any_gps_is_published_as_unknown(drive1):
 
 def test_gps_attaches_when_the_camera_frames_around_it_were_dropped(drive1):
     """Only every 4th camera set is processed (the others dropped): no fix is lost to ``no_frame``."""
-    from service.drive import events
+    from service.drive_events import events
+    from service.factories import build_processor
     from service.journal import Journal
     from service.offline import feed_sensor
-    from service.server import build_processor
     from service.vehicles import load_vehicle_setup
 
     conf = _offline_conf(drive1)
@@ -229,10 +229,10 @@ def _offline_conf(drive):
 
 def test_odometry_in_pose_form_is_decoded_strictly_and_fused(drive1):
     """``"form": "pose"`` odometry (x, y, yaw in the odometry's own frame) drives fusion like the twist form."""
-    from service.drive import events
+    from service.drive_events import events
+    from service.factories import build_processor
     from service.journal import Journal
     from service.offline import feed_sensor
-    from service.server import build_processor
     from service.vehicles import load_vehicle_setup
 
     m = P.decode_odom(P.encode_odom_pose(2.0, 1.0, -2.0, 0.5, np.diag([0.01, 0.01, 1e-4])), LIM)

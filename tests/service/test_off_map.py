@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from pureacl.app.doubles import OracleLocalizer
 from service import protocol as P
 from service.config import load_service_config
 from service.core import VehicleProcessor
-from service.drive import events, ground_truth
+from service.drive_events import events, ground_truth
 from service.echo import PoseCollector, query_json
 from service.journal import Journal
 from service.offline import feed_sensor
-from service.protocol import BadInput
+from service.protocol import ServiceError
 from service.replay import replay_drive
-from service.synthetic import OracleLocalizer
 from service.vehicles import load_vehicle_setup
 
 KEYS = P.Keys("pureacl/v1", "car1")
@@ -81,7 +81,7 @@ def test_localizer_exception_still_fuses_the_frame(drive1):
                 outs = proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)})
                 fused.update({o.body["stamp"]: o.body for o in outs if o.stream == "pose/fused"})
                 errs += proc.pop_errors()
-        except BadInput as e:
+        except ServiceError as e:
             raised.append(e)
     assert not raised
     assert len(errs) >= 15 and all(e.code == "internal" and "simulated" in e.message for e in errs)

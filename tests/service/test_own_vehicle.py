@@ -3,17 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from pureacl.config import ConfigError
 from pureacl.data.kitti import load_calib
+from pureacl.errors import ConfigError
 from pureacl.geometry import camera_extrinsics
-from pureacl.paths import kitti_sample_dir
+from pureacl.paths import kitti_sample_dir, orthophoto_dir
 from service import protocol as P
 from service.cli_serve import one_vehicle
 from service.config import load_service_config
@@ -23,7 +22,7 @@ from service.zconf import client_conf
 
 KITTI = kitti_sample_dir() / "2011_09_26"
 FRAMES = KITTI / "2011_09_26_drive_0009_sync" / "image_02" / "data"
-ORTHO = Path(os.environ.get("PUREACL_ORTHOPHOTOS", "../shared/data/orthophotos")).resolve()
+ORTHO = orthophoto_dir()
 AUSTIN = ORTHO / "deeposlandia-inria-austin" / "aerial_sample.tif"
 KEYS = P.Keys("pureacl/v1", "car1")
 

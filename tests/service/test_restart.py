@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 import zenoh
 
+from pureacl.app.doubles import localizer_factory
 from service.config import load_service_config
 from service.echo import PoseCollector, query_json
 from service.offline import process_drive
@@ -52,7 +53,7 @@ def test_kill9_and_resume(tmp_path, endpoint, client, drive1):
                  "sync": {"odom_wait_s": 0.0}}
     cfg = tmp_path / "service.yaml"
     cfg.write_text(yaml.safe_dump(conf_dict))
-    reference = process_drive(drive1, load_service_config(cfg))
+    reference = process_drive(drive1, load_service_config(cfg), localizer_factory=localizer_factory)
     live = Liveliness(client)
     procs = []
     try:

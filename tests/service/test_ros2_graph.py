@@ -7,6 +7,7 @@ import threading
 
 import zenoh
 
+from pureacl.app.doubles import localizer_factory
 from service import ros2
 from service.server import Service
 
@@ -37,7 +38,8 @@ class Tokens:
 
 def test_liveliness_tokens_announce_node_publisher_and_subscriptions(endpoint, client, drive1, make_conf):
     tokens = Tokens(client)
-    svc = Service(make_conf(endpoint, drive1, ros2={"enabled": True, "domain": 7, "topics": {"car1": TOPICS}}))
+    svc = Service(make_conf(endpoint, drive1, ros2={"enabled": True, "domain": 7, "topics": {"car1": TOPICS}}),
+                  localizer_factory=localizer_factory)
     try:
         svc.start()
         assert tokens.wait(lambda a: len(a) >= 5), f"tokens seen: {sorted(tokens.alive)}"

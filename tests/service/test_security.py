@@ -18,9 +18,7 @@ import zenoh
 from pureacl.config import ConfigError
 from service import protocol as P
 from service.echo import query_json
-from service.zconf import endpoints, make_zenoh_config, security_warnings
-
-from .conftest import free_port
+from service.zconf import endpoints, free_port, make_zenoh_config, security_warnings
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="the openssl CLI makes the test certificates")
 KEYS = {v: P.Keys("pureacl/v1", v) for v in ("car1", "car2")}

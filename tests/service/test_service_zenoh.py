@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
+from pureacl.app.doubles import OracleLocalizer
 from service import protocol as P
 from service.echo import PoseCollector, query_json
 from service.replay import replay_drive
-from service.synthetic import OracleLocalizer
 
 KEYS = P.Keys("pureacl/v1", "car1")
 
@@ -177,7 +177,7 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
     import threading
 
     from service import ros2
-    from service.drive import events
+    from service.drive_events import events
 
     topics = {"images": {"front": "/car1/front/image_raw"}, "gps": "/car1/fix", "odom": "/car1/odom",
               "pose": "/car1/pose"}

@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import json
-import socket
 import threading
 
 import zenoh
 
-from service.zconf import client_conf, make_zenoh_config
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 
 def test_config_file_is_passed_through(tmp_path, wait_until):
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        free = s.getsockname()[1]
+    free = free_port()
     f = tmp_path / "zenoh.json5"
     f.write_text(json.dumps({"mode": "client", "listen": {"endpoints": [f"tcp/127.0.0.1:{free}"]},
                              "scouting": {"multicast": {"enabled": False}}}))

@@ -1,4 +1,7 @@
-"""Reading a drive log (docs/CONTRACTS.md "Drive logs") as one time-ordered event stream."""
+"""A drive log (docs/CONTRACTS.md "Drive logs") as one time-ordered event stream (replay, offline reference).
+
+Drives are found with :func:`fusion.drive.find_drive`.
+"""
 
 from __future__ import annotations
 
@@ -17,20 +20,6 @@ class Event:
     stamp: float
     kind: str  # odom | gps | frame
     data: dict  # csv row (floats) or {"frame": int, "images": {cam: Path}}
-
-
-def find_drive(dataset: str | Path, drive: str | None = None) -> Path:
-    """A drive folder (holding meta.json) from a drive folder, or ROOT (+ drive name, default: the first)."""
-    p = Path(dataset)
-    if (p / "meta.json").exists():
-        return p
-    logs = p / "logs"
-    if drive is not None:
-        return logs / drive
-    drives = sorted(d for d in logs.glob("*") if (d / "meta.json").exists()) if logs.exists() else []
-    if not drives:
-        raise FileNotFoundError(f"no drive log (meta.json) in {p} or {logs}")
-    return drives[0]
 
 
 def _rows(path: Path) -> list[dict]:

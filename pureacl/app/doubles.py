@@ -1,10 +1,12 @@
-"""Plumbing fixtures: camera frames for a drive log, and an oracle localizer (tests, benchmarks).
+"""Test doubles for the service's plumbing: small drive logs with camera frames, and an oracle localizer.
 
 :func:`write_test_drive` builds on ``fusion.synthetic.write_synthetic_drive`` (trajectory, GPS,
 odometry) and adds ``frames.csv`` with small procedural images plus the rig in ``meta.json``.
 :class:`OracleLocalizer` answers with the ground truth of ``gt.csv`` plus deterministic noise
 (seeded by the stamp, so online and offline runs agree), optionally after a delay that stands in
-for model inference. Selected by ``localizer.kind: oracle``; never the default.
+for model inference. The service never imports this module: a caller injects
+:func:`localizer_factory` (``pureacl serve``, the tests, the benchmarks), which builds the oracle for
+``localizer.kind: oracle`` and the service's PureACL localizer otherwise.
 """
 
 from __future__ import annotations
@@ -17,10 +19,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fusion.synthetic import write_synthetic_drive
+from pureacl.errors import ConfigError
 from pureacl.geometry import camera_extrinsics
-
-from .drive import ground_truth
-from .localizer import VisualEstimate
+from service.drive_events import ground_truth
+from service.factories import default_localizer_factory
+from service.localizer import Localizer, VisualEstimate
+from service.vehicles import VehicleSetup
 
 
 def _cameras_meta(names: tuple[str, ...], size: tuple[int, int]) -> dict:
@@ -37,8 +42,6 @@ def write_test_drive(root: str | Path, n_frames: int = 60, cameras: tuple[str, .
                      size: tuple[int, int] = (64, 48), name: str = "synth_0000", seed: int = 0,
                      rate_hz: float = 10.0) -> Path:
     """A drive log with ``n_frames`` frames per camera; returns the drive folder."""
-    from fusion.synthetic import write_synthetic_drive
-
     drive = write_synthetic_drive(root, name, {"duration_s": (n_frames - 1) / rate_hz, "rate_hz": rate_hz,
                                                "seed": seed})
     stamps, _ = ground_truth(drive)
@@ -83,3 +86,14 @@ class OracleLocalizer:
         pose = self.poses[i] + noise
         cov = np.diag([self.sigma_xy ** 2, self.sigma_xy ** 2, self.sigma_yaw ** 2])
         return VisualEstimate(pose, cov, True, {"cost": 0.0, "num_points": 256.0, "iterations": 1.0})
+
+
+def localizer_factory(name: str, setup: VehicleSetup, conf: dict) -> Localizer:
+    """The service's localizer factory plus the oracle: ``localizer.kind: oracle`` answers with the ground truth
+    of the vehicle's calibration drive (``localizer.oracle``: sigma_xy, sigma_yaw, delay_s), any other kind is
+    the service's own (:func:`service.factories.default_localizer_factory`)."""
+    if conf["localizer"]["kind"] != "oracle":
+        return default_localizer_factory(name, setup, conf)
+    if setup.drive_dir is None:
+        raise ConfigError(f"vehicles.{name}.calibration: localizer.kind oracle needs a drive's meta.json")
+    return OracleLocalizer(setup.drive_dir, **conf["localizer"]["oracle"])

@@ -1,0 +1,1 @@
+"""Application layer: commands and experiments above pureacl, fusion and service."""
