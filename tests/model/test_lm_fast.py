@@ -197,3 +197,25 @@ def test_model_forward_equals_reference(kernels, build, float64):
     for k in ("iterations", "converged", "num_points"):
         assert torch.equal(a["quality"][k], b["quality"][k]), k
     assert torch.allclose(a["quality"]["cost"], b["quality"]["cost"], rtol=1e-10)
+
+
+def test_failed_build_falls_back_to_pytorch(monkeypatch, caplog):
+    """No compiler: one warning, the PyTorch path under ``auto``, an error under ``cpp``."""
+    import torch.utils.cpp_extension as cpp_extension
+
+    def broken_load(*args, **kwargs):
+        raise RuntimeError("g++: command not found")
+
+    monkeypatch.setattr(cpp_extension, "load", broken_load)
+    monkeypatch.setattr(lm_fast, "_state", {"module": None, "error": None})
+    monkeypatch.delenv("PUREACL_LM_BACKEND", raising=False)
+    prob = random_problem(1, 32, 4, 8, 1)
+    T0 = initial_poses(1, 1)
+    with caplog.at_level("WARNING", logger="pureacl.model.lm_fast"), torch.inference_mode():
+        T, _, _ = optimize_level(prob, T0, 5, 0.01, settings("auto"))
+        T_ref, _, _ = optimize_level(prob, T0, 5, 0.01, settings("torch"))
+        assert lm_fast.kernels_for(prob, settings("auto")) is None
+        with pytest.raises(RuntimeError, match="could not be built"):
+            optimize_level(prob, T0, 5, 0.01, settings("cpp"))
+    assert torch.equal(T, T_ref)
+    assert sum("unavailable" in r.message for r in caplog.records) == 1
