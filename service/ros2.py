@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 from zenoh.ext import Int64, z_serialize
 
@@ -202,8 +203,8 @@ def _ser(msg, msgtype: str) -> bytes:
 def _deser(buf: bytes, msgtype: str):
     try:
         return typestore().deserialize_cdr(bytes(buf), msgtype)
-    except Exception as e:  # rosbags raises assorted errors on bad CDR
-        raise BadInput(ErrorCode.MALFORMED, f"bad CDR for {msgtype}: {type(e).__name__}: {e}") from None
+    except SerdeError as e:  # rosbags wraps every failure to parse CDR in it
+        raise BadInput(ErrorCode.MALFORMED, f"bad CDR for {msgtype}: {e}") from None
 
 
 # messages -----------------------------------------------------------------------------------

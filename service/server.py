@@ -338,7 +338,7 @@ class Service:
         for d in reversed(self._decls):
             try:
                 d.undeclare()
-            except Exception:  # noqa: BLE001 - already gone at shutdown
+            except zenoh.ZError:  # already gone at shutdown
                 pass
         self._decls.clear()
         if self.session is not None:
@@ -401,7 +401,7 @@ class Service:
             try:
                 self.session.put(P.Keys(self.conf["prefix"], vehicle).errors,
                                  P.encode_error(vehicle, code, message, key, stamp))
-            except Exception:  # noqa: BLE001 - e.g. an unpublishable vehicle chunk; counted and logged above
+            except zenoh.ZError:  # e.g. a vehicle chunk that is no valid key; counted and logged above
                 log.warning("could not publish error for %s", key)
 
     def status(self) -> dict:
