@@ -33,7 +33,7 @@ from fusion.engine import FusionEngine, default_conf
 from fusion.metrics import nees, summary
 from fusion.smoother import smooth_log, write_tum
 from pureacl.config import load_config, merge_strict
-from pureacl.geometry import GeoOrigin, Pose2
+from pureacl.geometry import GeoOrigin
 
 DATA = Path(os.environ.get("PUREACL_KITTI_ODOMETRY", "../shared/data/kitti_odometry_00"))
 ORIGIN = GeoOrigin(48.98, 8.39, 115.0)            # Karlsruhe; the map frame is local ENU around it
@@ -87,7 +87,7 @@ def run_online(t, ev, conf: dict, delay: float) -> tuple[np.ndarray, np.ndarray,
         elif kind == "gps":
             eng.add_gps(p[0], p[1], p[2], p[3])
         else:
-            eng.add_visual(int(p["key"]), Pose2.from_xyyaw(*p["pose"]), p["cov_map"], True)
+            eng.add_visual(int(p["key"]), p["pose"], p["cov_map"], True)
     for k in range(nxt, min(K, len(eng.stamps))):
         _read(eng, k, est, cov)
     return est, cov, eng, time.process_time() - t0
@@ -96,7 +96,7 @@ def run_online(t, ev, conf: dict, delay: float) -> tuple[np.ndarray, np.ndarray,
 def _read(eng, k, est, cov) -> None:
     r = eng.estimate(k)
     if r is not None:
-        est[k], cov[k] = r[0].numpy(), r[1]
+        est[k], cov[k] = r
 
 
 def offline(t, eng: FusionEngine, conf: dict) -> tuple[np.ndarray, np.ndarray, float]:

@@ -2,18 +2,15 @@
 
 Batch LM over a whole measurement log (its marginals with ``--cov-out``), or, with ``--online``, the
 log replayed through the online engine with each frame's estimate as first published.
+
+The parser needs nothing but argparse (``pureacl smooth --help`` imports no gtsam, scipy or torch);
+:func:`run` imports the smoother.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-
-from pureacl.config import load_config, merge_strict
-from pureacl.geometry import GeoOrigin
-
-from .engine import default_conf
-from .smoother import read_log, replay_online, smooth_log, write_cov, write_kitti, write_tum
 
 
 def configure(parser: argparse.ArgumentParser) -> None:
@@ -30,6 +27,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pureacl.config import load_config, merge_strict
+    from pureacl.geometry.geodesy import GeoOrigin
+
+    from .engine import default_conf
+    from .smoother import read_log, replay_online, smooth_log, write_cov, write_kitti, write_tum
+
     header, records = read_log(args.log)
     base = merge_strict(default_conf, header.get("conf") or {})   # the online run's settings, if logged
     conf = load_config(base, args.config, args.overrides)

@@ -17,10 +17,10 @@ import gtsam
 import numpy as np
 
 from pureacl.config import merge_strict, open_section
-from pureacl.geometry import Pose2
+from pureacl.geometry.covariance import G_body2map, cov_body_to_map
 
 from . import factors as F
-from .adapter import G_body2map, geodetic_from_enu
+from .adapter import geodetic_from_enu
 from .drive import Drive
 from .engine import FusionEngine, default_conf
 from .metrics import nees, summary
@@ -71,7 +71,7 @@ def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
         G = G_body2map(gt[2])
         z = gt + G @ n
         z[:2] += np.asarray(conf["map_offset_m"], float)
-        out.append({"key": k, "pose": z, "cov_map": G_body2map(z[2]) @ cov_body @ G_body2map(z[2]).T,
+        out.append({"key": k, "pose": z, "cov_map": cov_body_to_map(cov_body, z[2]),
                     "converged": True, "outlier": bool(outlier)})
     return out
 
@@ -132,7 +132,7 @@ def run_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay
 def _read(eng: FusionEngine, k: int, est: np.ndarray, cov: np.ndarray) -> None:
     r = eng.estimate(k)
     if r is not None:
-        est[k], cov[k] = r[0].numpy(), r[1]
+        est[k], cov[k] = r
 
 
 def _feed(eng: FusionEngine, kind: str, p) -> None:
@@ -143,7 +143,7 @@ def _feed(eng: FusionEngine, kind: str, p) -> None:
     elif kind == "gps":
         eng.add_gps(p[0], p[1], p[2], [[p[3], p[4]], [p[4], p[5]]])
     else:
-        eng.add_visual(int(p["key"]), Pose2.from_xyyaw(*p["pose"]), p["cov_map"], p["converged"], p.get("quality"))
+        eng.add_visual(int(p["key"]), p["pose"], p["cov_map"], p["converged"], p.get("quality"))
 
 
 def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float]:

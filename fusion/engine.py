@@ -37,10 +37,11 @@ import numpy as np
 from scipy.stats import chi2
 
 from pureacl.config import merge_strict
-from pureacl.geometry import GeoOrigin, Pose2
+from pureacl.geometry.covariance import cov_body_to_map, cov_map_to_body
+from pureacl.geometry.geodesy import GeoOrigin
 
 from . import factors as F
-from .adapter import cov_body_to_map, cov_map_to_body, enu_from_geodetic, frame_key, from_gtsam, to_gtsam
+from .adapter import enu_from_geodetic, frame_key, from_gtsam, to_gtsam
 from .backend import Backend
 
 __all__ = ["FusionEngine", "GateResult", "default_conf"]
@@ -301,12 +302,13 @@ class FusionEngine:
             raise ValueError(f"unknown GPS receiver {receiver!r}; configured: {self._receivers} (states.gps_receivers)")
         return self._receivers.index(receiver)
 
-    def add_visual(self, frame: int | float, pose_map: Pose2, cov_map, converged: bool,
+    def add_visual(self, frame: int | float, pose_map, cov_map, converged: bool,
                    quality: dict | None = None) -> GateResult:
         """A PureACL result for the frame with this key (int) or image stamp (float).
 
         Args:
-            pose_map: ``Pose2 []`` T_body2map. cov_map: [3, 3] (x, y, yaw) in map axes.
+            pose_map: [3] T_body2map (x, y, yaw) in ENU metres and radians (a torch ``Pose2 []`` is taken
+                too). cov_map: [3, 3] (x, y, yaw) in map axes.
         """
         key = self._resolve_key(frame)
         z = to_gtsam(pose_map)
@@ -555,7 +557,7 @@ class FusionEngine:
         while self._freeze_next <= self._last_key and self.stamps[self._freeze_next] <= cutoff:
             k = self._freeze_next
             if self.conf["keep_trajectory"]:
-                self._frozen[k] = _vec(self.backend.estimate(k))
+                self._frozen[k] = from_gtsam(self.backend.estimate(k))
             if self._mo and self._area.get(k) != self._area.get(k + 1, self._area.get(k)):
                 mk = F.map_offset_key(k)       # the last frame of an area visit leaves: keep its offset
                 self._offset_left[self._area[k]] = (self.backend.estimate_point(mk), self.backend.marginal_key(mk), k)
@@ -640,6 +642,8 @@ class FusionEngine:
             return None
         _, T, c = best
         cov_c = cov_map_to_body(c.cov, c.z.theta()) * sc["visual_cov_scale"]
+        if self._mo:      # the fix is in the map's frame: the start-up pose is only as known as the map offset
+            cov_c[:2, :2] += np.diag(self._offset_prior(self._area_of(c.z))[1] ** 2)
         return T, cov_c
 
     def _agrees(self, T: gtsam.Pose2, o: _Meas, dr) -> bool:
@@ -705,7 +709,7 @@ class FusionEngine:
         live = self.backend.live_indices()
         while self._freeze_next <= self._last_key and self._freeze_next not in live:
             if self.conf["keep_trajectory"]:
-                self._frozen[self._freeze_next] = _vec(values.atPose2(frame_key(self._freeze_next)))
+                self._frozen[self._freeze_next] = from_gtsam(values.atPose2(frame_key(self._freeze_next)))
             self._freeze_next += 1
 
     def _check_kidnap(self) -> None:
@@ -736,27 +740,28 @@ class FusionEngine:
         est = self.backend.all_estimates()
         for k in range(self.seg_start, self._last_key + 1):
             if est.exists(frame_key(k)):
-                self._frozen[k] = _vec(est.atPose2(frame_key(k)))
+                self._frozen[k] = from_gtsam(est.atPose2(frame_key(k)))
 
     # outputs -------------------------------------------------------------------------------
-    def estimate(self, key: int) -> tuple[Pose2, np.ndarray] | None:
-        """Current estimate of frame ``key`` and its map-axes covariance [3, 3] (None if unknown)."""
+    def estimate(self, key: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Current estimate of frame ``key`` (x, y, yaw) [3] and its map-axes covariance [3, 3] (None if unknown)."""
         if not self.initialized or not (self.seg_start <= key <= self._last_key) \
                 or not self.backend.alive(self.stamps[key]):
             return None
         x = self.backend.estimate(key)
         return from_gtsam(x), cov_body_to_map(self.backend.marginal(key), x.theta())
 
-    def latest(self) -> tuple[int, float, Pose2, np.ndarray] | None:
-        """(key, stamp, pose, map-axes cov) of the newest frame in the solver."""
+    def latest(self) -> tuple[int, float, np.ndarray, np.ndarray] | None:
+        """(key, stamp, pose [3], map-axes cov [3, 3]) of the newest frame in the solver."""
         if not self.initialized:
             return None
         k = self._last_key
         pose, cov = self.estimate(k)
         return k, self.stamps[k], pose, cov
 
-    def predict(self, stamp: float) -> tuple[Pose2, np.ndarray] | None:
-        """Fused pose and map-axes covariance at ``stamp``: newest estimate at or before it plus odometry."""
+    def predict(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """Fused pose (x, y, yaw) [3] and map-axes covariance [3, 3] at ``stamp``: the newest estimate at or
+        before it plus odometry."""
         if not self.initialized:
             return None
         k = self._last_key
@@ -782,7 +787,7 @@ class FusionEngine:
             est = self.backend.all_estimates()
             for k in range(self.seg_start, self._last_key + 1):
                 if est.exists(frame_key(k)):
-                    rows[k] = _vec(est.atPose2(frame_key(k)))
+                    rows[k] = from_gtsam(est.atPose2(frame_key(k)))
         keys = sorted(rows)
         return np.array([self.stamps[k] for k in keys]), np.array([rows[k] for k in keys]).reshape(-1, 3)
 
@@ -832,9 +837,9 @@ class FusionEngine:
                 g.add(self._graph.at(i))
         return g
 
-    def smooth(self, max_iterations: int = 100) -> dict[int, Pose2]:
+    def smooth(self, max_iterations: int = 100) -> dict[int, np.ndarray]:
         """Deterministic batch Levenberg-Marquardt over every stored factor of every segment (full mode):
-        one estimate per frame of the drive, re-initialisations included (see :meth:`batch_problem`)."""
+        one (x, y, yaw) [3] per frame of the drive, re-initialisations included (see :meth:`batch_problem`)."""
         if not self._keeps_graph():
             raise RuntimeError("smooth() needs mode='full' and store_graph=True")
         if not self.initialized and not self._closed:
@@ -959,12 +964,8 @@ def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
     return theta, pc - np.array([[c, -s], [s, c]]) @ qc
 
 
-def _vec(p: gtsam.Pose2) -> np.ndarray:
-    return np.array([p.x(), p.y(), p.theta()])
-
-
 def _zlist(z) -> list[float]:
-    return _vec(z).tolist() if isinstance(z, gtsam.Pose2) else np.asarray(z).tolist()
+    return from_gtsam(z).tolist() if isinstance(z, gtsam.Pose2) else np.asarray(z).tolist()
 
 
 def _plain(d: dict) -> dict:

@@ -94,7 +94,7 @@ def closed_loop_localizer(drive: Drive, conf: dict | None = None):
         pred = engine.predict(stamp) if k % conf["every"] == 0 else None
         if pred is None or k not in images.frames:
             return None
-        init = pred[0].numpy().copy()
+        init = pred[0].copy()
         offset = engine.map_offset()      # with the map-offset state: start where the map has the vehicle
         if offset is not None:
             init[:2] += offset[0]

@@ -16,10 +16,11 @@ import gtsam
 import numpy as np
 from scipy.stats import chi2
 
-from pureacl.geometry import GeoOrigin, Pose2
+from pureacl.geometry.covariance import cov_body_to_map
+from pureacl.geometry.geodesy import GeoOrigin
 
 from . import factors as F
-from .adapter import cov_body_to_map, frame_key
+from .adapter import frame_key
 from .engine import FusionEngine, batch_optimize
 
 __all__ = ["read_log", "replay", "replay_online", "smooth_log", "batch_marginals", "write_cov",
@@ -61,7 +62,7 @@ def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
             eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"], r.get("receiver", "default"))
         elif t == "visual":
             frame = r["key"] if r.get("key") is not None else r["stamp"]
-            eng.add_visual(frame, Pose2.from_xyyaw(*r["pose"]), r["cov_map"], r["converged"], r.get("quality"))
+            eng.add_visual(frame, np.asarray(r["pose"], float), r["cov_map"], r["converged"], r.get("quality"))
         else:
             raise ValueError(f"unknown record type {t!r}")
     return eng
@@ -104,7 +105,7 @@ def replay_online(records: list[dict], origin: GeoOrigin, conf: dict | None = No
 def _publish(eng: FusionEngine, key: int, out: list) -> None:
     est = eng.estimate(key)
     if est is not None:
-        out.append((eng.stamps[key], est[0].numpy().astype(float), np.asarray(est[1], float)))
+        out.append((eng.stamps[key], est[0], est[1]))
 
 
 def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None, regate: bool = True,

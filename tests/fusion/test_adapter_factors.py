@@ -3,34 +3,29 @@
 import gtsam
 import numpy as np
 import pytest
-import torch
 
 from fusion import factors as F
-from fusion.adapter import (
-    cov_body_to_map,
-    cov_map_to_body,
-    enu_from_geodetic,
-    frame_key,
-    from_gtsam,
-    geodetic_from_enu,
-    to_gtsam,
-)
+from fusion.adapter import enu_from_geodetic, frame_key, from_gtsam, geodetic_from_enu, pose_vector, to_gtsam
 from fusion.engine import default_conf
 from pureacl.geometry import GeoOrigin, Pose2
+from pureacl.geometry.covariance import cov_body_to_map, cov_map_to_body
 
 ODOM = {**default_conf["odometry"], "var_scale": 1.0, "rel_sigma_v": 0.02, "sigma_w_bias": 0.002, "corr_time": 1.0,
         "lateral_sigma": 0.02, "yaw_sigma_per_m": 0.0005, "min_var": 1e-10, "no_odom_sigma": [2.0, 0.3]}
 
 
 def test_pose_round_trip_and_key():
-    p = Pose2.from_xyyaw(3.0, -2.0, 2.5)
-    g = to_gtsam(p)
+    g = to_gtsam(np.array([3.0, -2.0, 2.5]))
     assert (g.x(), g.y(), g.theta()) == pytest.approx((3.0, -2.0, 2.5))
-    assert torch.allclose(from_gtsam(g).data, p.data)
+    assert isinstance(from_gtsam(g), np.ndarray) and np.allclose(from_gtsam(g), [3.0, -2.0, 2.5])
+    # our torch Pose2 is taken too (duck-typed: fusion itself imports no torch)
+    p = Pose2.from_xyyaw(3.0, -2.0, 2.5)
+    assert np.allclose(pose_vector(p), [3.0, -2.0, 2.5])
+    assert np.allclose(pose_vector(p.data.clone().requires_grad_()), [3.0, -2.0, 2.5])
     assert gtsam.Symbol(frame_key(7)).index() == 7 and chr(gtsam.Symbol(frame_key(7)).chr()) == "x"
     # same composition convention: ours (T_a @ T_b) == gtsam compose
     a, b = Pose2.from_xyyaw(1.0, 2.0, 0.4), Pose2.from_xyyaw(-0.5, 0.3, -1.1)
-    assert torch.allclose((a @ b).data, from_gtsam(to_gtsam(a).compose(to_gtsam(b))).data, atol=1e-12)
+    assert np.allclose((a @ b).data, from_gtsam(to_gtsam(a).compose(to_gtsam(b))), atol=1e-12)
 
 
 def test_geodetic_round_trip():

@@ -8,7 +8,6 @@ from fusion.drift import _events, _feed, drift_conf, simulate_visual
 from fusion.drive import read_drive
 from fusion.engine import FusionEngine
 from fusion.synthetic import write_synthetic_drive
-from pureacl.geometry import Pose2
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +52,7 @@ def test_delayed_and_out_of_order_equal_in_order(drive):
         assert eng.stats()["gps_accepted"] == in_order.stats()["gps_accepted"]
         got = eng.smooth()
         assert set(got) == set(ref)
-        err = max(np.abs(got[k].numpy() - ref[k].numpy()).max() for k in ref)
+        err = max(np.abs(got[k] - ref[k]).max() for k in ref)
         assert err < 1e-6
     # online (incremental) estimates agree closely too (iSAM2 relinearises only past 0.01, robust weights
     # are taken at the linearisation point), the exact agreement is the batch solve above
@@ -91,7 +90,7 @@ def test_nonconverged_policy(drive, policy):
         _feed(eng, ev[3], ev[4])
     k = len(eng.stamps) - 5
     m = vis[k]
-    r = eng.add_visual(k, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], converged=False)
+    r = eng.add_visual(k, m["pose"], m["cov_map"], converged=False)
     assert r.reason == ("not_converged" if policy == "reject" else "inflated")
     assert r.accepted == (policy == "inflate")
 
@@ -105,7 +104,7 @@ def test_predict_between_frames_and_covariance_growth(drive):
     k, t_k, pose_k, cov_k = eng.latest()
     assert k == 150
     p0, c0 = eng.predict(t_k)
-    assert np.allclose(p0.data, pose_k.data) and np.allclose(c0, cov_k)
+    assert np.allclose(p0, pose_k) and np.allclose(c0, cov_k)
     # future odometry is not known to the engine: add it, then predict 0.25 s ahead
     later = [r for r in drive.odom if t_k < r[0] <= t_k + 0.25]
     for r in later:
@@ -113,7 +112,7 @@ def test_predict_between_frames_and_covariance_growth(drive):
     p1, c1 = eng.predict(t_k + 0.25)
     i = np.searchsorted(drive.odom[:, 0], t_k + 0.25)
     gt_next = np.array([np.interp(t_k + 0.25, drive.gt_stamp, drive.gt_pose[:, j]) for j in range(2)])
-    err = p1.numpy()[:2] - gt_next           # the truth at the predicted stamp (between two frames)
+    err = p1[:2] - gt_next           # the truth at the predicted stamp (between two frames)
     assert np.linalg.norm(err[:2]) < 0.1 + 3 * np.sqrt(np.trace(c1[:2, :2]))
     assert np.trace(c1[:2, :2]) > np.trace(c0[:2, :2]) and i > 0
     # far horizon with no new odometry: still a pose, covariance larger
@@ -129,8 +128,8 @@ def test_startup_gps_only_initialises_yaw(drive):
     assert eng.stats()["initializations"] == 1
     k, _, pose, cov = eng.latest()
     gt = drive.gt_pose[k]
-    dyaw = (pose.numpy()[2] - gt[2] + np.pi) % (2 * np.pi) - np.pi
-    assert abs(dyaw) < 0.1 and np.linalg.norm(pose.numpy()[:2] - gt[:2]) < 8.0
+    dyaw = (pose[2] - gt[2] + np.pi) % (2 * np.pi) - np.pi
+    assert abs(dyaw) < 0.1 and np.linalg.norm(pose[:2] - gt[:2]) < 8.0
 
 
 def test_gps_outage_then_reacquire(drive):
@@ -161,7 +160,7 @@ def test_kidnapped_vehicle_reinitialises(drive):
     st = eng.stats()
     assert st["reinit"] >= 1
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + shift[:2])) < 1.0
+    assert np.linalg.norm(pose[:2] - (drive.gt_pose[k, :2] + shift[:2])) < 1.0
     stamps, traj = eng.trajectory()
     assert len(stamps) == len(drive.gt_stamp)
 
@@ -175,7 +174,7 @@ def test_fixed_lag_bounded_and_too_late(drive):
     assert n_live <= 2.0 * drive.meta["rate_hz"] + 3
     assert eng.backend.all_estimates().size() <= 3 * n_live      # + each frame's two error states
     old = vis[10]
-    r = eng.add_visual(old["key"], Pose2.from_xyyaw(*old["pose"]), old["cov_map"], True)
+    r = eng.add_visual(old["key"], old["pose"], old["cov_map"], True)
     assert not r.accepted and r.reason == "too_late"
     stamps, traj = eng.trajectory()
     assert len(stamps) == len(drive.gt_stamp)
@@ -189,7 +188,7 @@ def test_frame_stamps_must_increase(drive):
     eng.add_frame(1.0)
     with pytest.raises(ValueError):
         eng.add_frame(1.0)
-    r = eng.add_visual(5, Pose2.from_xyyaw(0, 0, 0), np.eye(3), True)
+    r = eng.add_visual(5, np.zeros(3), np.eye(3), True)
     assert r.reason == "unknown_frame" and not r.accepted
 
 
@@ -205,10 +204,10 @@ def test_qr_rebuild_keeps_the_estimate(drive, mode):
     eng.backend._rebuild_qr(gtsam.NonlinearFactorGraph(), gtsam.Values(), {})
     after = eng.estimate(k)
     assert eng.backend.factorization == "QR" and eng.stats()["qr_fallbacks"] == 1
-    assert np.abs(after[0].numpy() - before[0].numpy()).max() < 1e-3
+    assert np.abs(after[0] - before[0]).max() < 1e-3
     assert np.allclose(after[1], before[1], rtol=0.05, atol=1e-6)
     m = vis[k]
-    assert eng.add_visual(k, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True).accepted
+    assert eng.add_visual(k, m["pose"], m["cov_map"], True).accepted
 
 
 def test_gps_jump_needs_a_long_streak_then_reinitialises(drive):
@@ -229,7 +228,7 @@ def test_gps_jump_needs_a_long_streak_then_reinitialises(drive):
             streak_reinit = e[0] - jump
     assert streak_reinit is not None and streak_reinit >= 10.0
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
+    assert np.linalg.norm(pose[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
 
 
 def test_visual_by_image_stamp_attaches_to_its_frame(drive):
@@ -239,7 +238,7 @@ def test_visual_by_image_stamp_attaches_to_its_frame(drive):
         if e[0] <= drive.gt_stamp[80] + 1e-9:
             _feed(eng, e[3], e[4])
     m = vis[60]
-    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.001, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True)
+    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.001, m["pose"], m["cov_map"], True)
     assert r.accepted and r.key == 60          # a late result lands on its own frame, not the newest (80)
-    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.05, Pose2.from_xyyaw(*m["pose"]), m["cov_map"], True)
+    r = eng.add_visual(float(drive.gt_stamp[60]) + 0.05, m["pose"], m["cov_map"], True)
     assert not r.accepted and r.reason == "unknown_frame"

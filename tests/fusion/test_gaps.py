@@ -48,7 +48,7 @@ def _run(drive, what, t0, t1, visual=True):
         if kind in ("frame", "visual") and eng.initialized:
             est = eng.estimate(len(eng.stamps) - 1)
             if est is not None:
-                out[keys[-1]] = (est[0].numpy(), est[1])
+                out[keys[-1]] = (est[0], est[1])
                 first.setdefault(keys[-1], out[keys[-1]])
     return out, first, eng
 

@@ -50,7 +50,7 @@ def _ate(drive, eng):
     _, traj = eng.trajectory()
     online = np.sqrt(np.mean(np.sum((traj[:, :2] - drive.gt_pose[: len(traj), :2]) ** 2, 1)))
     sm = eng.smooth()
-    offline = np.sqrt(np.mean([np.sum((sm[k].numpy()[:2] - drive.gt_pose[k, :2]) ** 2) for k in sm]))
+    offline = np.sqrt(np.mean([np.sum((sm[k][:2] - drive.gt_pose[k, :2]) ** 2) for k in sm]))
     return online, offline
 
 

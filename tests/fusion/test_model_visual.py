@@ -83,10 +83,11 @@ class _Predicting:
         self.drive, self.offset = drive, np.asarray(offset, float)
 
     def predict(self, stamp):
-        from pureacl.geometry import Pose2
-
         k = int(np.argmin(np.abs(np.asarray(self.drive.gt_stamp) - stamp)))
-        return Pose2.from_xyyaw(*(np.asarray(self.drive.gt_pose[k]) + self.offset)), np.eye(3)
+        return np.asarray(self.drive.gt_pose[k]) + self.offset, np.eye(3)
+
+    def map_offset(self):
+        return None          # no map-offset state
 
 
 def test_closed_loop_cuts_the_patch_at_the_engine_prediction(drive, monkeypatch, shipped_front):

@@ -59,8 +59,8 @@ def test_odometry_frame_is_never_a_fix(drive):
     b = _run(drive, _odom_poses(gtsam.Pose2(-3000.0, 1200.0, -2.5)))
     sa, sb = a.smooth(), b.smooth()
     assert set(sa) == set(sb) and len(sa) == len(drive.gt_pose)
-    assert max(np.abs(sa[k].numpy() - sb[k].numpy()).max() for k in sa) < 1e-6
-    err = np.array([np.hypot(*(sa[k].numpy()[:2] - drive.gt_pose[k, :2])) for k in sa])
+    assert max(np.abs(sa[k] - sb[k]).max() for k in sa) < 1e-6
+    err = np.array([np.hypot(*(sa[k][:2] - drive.gt_pose[k, :2])) for k in sa])
     assert np.sqrt(np.mean(err**2)) < 3.0        # GPS-limited, odometry exact
 
 
@@ -89,7 +89,7 @@ def test_log_round_trip(drive):
     assert len(lines) == len(poses) and "cov" in lines[0] and len(lines[0]["pose"]) == 3
     again = replay(log, drive.origin, {"mode": "full", "record": False})
     s1, s2 = eng.smooth(), again.smooth()
-    assert max(np.abs(s1[k].numpy() - s2[k].numpy()).max() for k in s1) < 1e-9
+    assert max(np.abs(s1[k] - s2[k]).max() for k in s1) < 1e-9
 
 
 def test_first_line_only_anchors_and_hold_then_gap(drive):

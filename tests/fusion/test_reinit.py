@@ -51,9 +51,9 @@ def _replay_checked(drive, conf, gps=None, drop_gps=lambda t: False, visual=None
         if kind == "frame" and eng.initialized:
             k = len(eng.stamps) - 1
             pose, cov = eng.estimate(k)
-            assert np.isfinite(pose.numpy()).all() and np.isfinite(cov).all() and np.trace(cov) > 0
+            assert np.isfinite(pose).all() and np.isfinite(cov).all() and np.trace(cov) > 0
             pred = eng.predict(p + 0.05)
-            assert pred is not None and np.isfinite(pred[0].numpy()).all() and np.isfinite(pred[1]).all()
+            assert pred is not None and np.isfinite(pred[0]).all() and np.isfinite(pred[1]).all()
             checked += 1
     return eng, checked
 
@@ -67,7 +67,7 @@ def test_startup_after_long_gps_outage(drive, mode):
     stamps, traj = eng.trajectory()
     assert len(stamps) == len(drive.gt_stamp) and np.isfinite(traj).all()
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - drive.gt_pose[k, :2]) < 8.0
+    assert np.linalg.norm(pose[:2] - drive.gt_pose[k, :2]) < 8.0
 
 
 @pytest.mark.parametrize("mode", ["fixed_lag", "full"])
@@ -80,7 +80,7 @@ def test_gps_jump_reinit_keeps_estimating(drive, mode):
     st = eng.stats()
     assert st["reinit"] >= 1 and st["initializations"] == 2 and checked > 150
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
+    assert np.linalg.norm(pose[:2] - (drive.gt_pose[k, :2] + [60.0, 0.0])) < 8.0
     stamps, traj = eng.trajectory()
     assert np.isfinite(traj).all() and len(stamps) >= len(drive.gt_stamp) - 1
 
@@ -96,7 +96,7 @@ def test_long_gps_outage_then_jump(drive, mode):
     st = eng.stats()
     assert st["reinit"] >= 1 and checked > 300
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - (drive.gt_pose[k, :2] + [150.0, 0.0])) < 8.0
+    assert np.linalg.norm(pose[:2] - (drive.gt_pose[k, :2] + [150.0, 0.0])) < 8.0
 
 
 @pytest.mark.parametrize("mode", ["fixed_lag", "full"])
@@ -122,11 +122,11 @@ def test_looped_drive_with_shifted_stamps(drive, mode, every):
             _feed(eng, kind, p)
             if kind == "frame" and eng.initialized:
                 pose, cov = eng.estimate(len(eng.stamps) - 1)
-                assert np.isfinite(pose.numpy()).all() and np.isfinite(cov).all()
+                assert np.isfinite(pose).all() and np.isfinite(cov).all()
                 assert eng.predict(p + 0.05) is not None
                 checked += 1
     assert eng.stats()["reinit"] >= 1 and checked > 1.5 * K
     k, _, pose, _ = eng.latest()
-    assert np.linalg.norm(pose.numpy()[:2] - drive.gt_pose[k - K, :2]) < (3.0 if every else 8.0)
+    assert np.linalg.norm(pose[:2] - drive.gt_pose[k - K, :2]) < (3.0 if every else 8.0)
     stamps, traj = eng.trajectory()
     assert np.isfinite(traj).all() and len(stamps) >= 2 * K - 1

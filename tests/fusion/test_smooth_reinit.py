@@ -57,7 +57,7 @@ def test_gps_jump_reinit_smooths_every_frame(drive):
     assert np.median(_err(poses[after], drive.gt_pose[after], shift)) < 5.0
     ref = eng.smooth()
     assert sorted(ref) == list(range(K))
-    assert np.abs(np.array([ref[k].numpy() for k in range(K)]) - poses).max() < 1e-3
+    assert np.abs(np.array([ref[k] for k in range(K)]) - poses).max() < 1e-3
 
 
 def _is_odometry_link(factor) -> bool:

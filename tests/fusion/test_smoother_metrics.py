@@ -41,7 +41,7 @@ def test_log_round_trip_and_smooth_matches_engine(drive, tmp_path):
     stamps, poses, info = smooth_log(records, drive.origin)
     ref = eng.smooth()
     assert len(stamps) == len(ref) == len(drive.gt_stamp)
-    assert np.abs(poses - np.array([ref[k].numpy() for k in sorted(ref)])).max() < 1e-6
+    assert np.abs(poses - np.array([ref[k] for k in sorted(ref)])).max() < 1e-6
     assert info["readmitted"] == 0
 
 
