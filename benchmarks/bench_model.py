@@ -7,6 +7,7 @@ Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import os
 import platform
@@ -29,7 +30,7 @@ from pureacl.geometry import (
     lift_to_ground,
     project_ground_to_sat,
 )
-from pureacl.model import PureACL, localize
+from pureacl.model import PureACL, lm_fast, localize
 from pureacl.model.backbone import num_parameters
 from pureacl.model.embedding import pixel_grid
 from pureacl.model.fusion import fuse_levels
@@ -41,24 +42,16 @@ NOTES = """\
 Where the time goes
 - Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
   patch). Its cost scales with `backbone.encoder_channels` and the input sizes.
-- LM (target 3 x 20 iterations <= 10 ms, met on an idle core, with little margin): one
-  iteration is one `grid_sample` of the stacked satellite maps (features, their central
-  differences and the weight V*O: 3D+1 channels) at the P projected points, a per-point Gram
-  matrix of (r, dF/du, dF/dv), one batched matmul and one `addmm` that yield the damped reduced
-  3x3 system and -g (`ReducedSystem.step_system`), then `cholesky_ex` + `cholesky_solve`: about
-  35 tensor operations, ~160 us per iteration at 256 points. Measured per iteration on an idle
-  core (tiny-op gauge 1.1 us): `step_system` ~100 us (`grid_sample` ~23 us, the Gram matrix
-  ~11 us, ~25 small ops of 1-5 us each), `lm_solve` 12 us, the step mask and update 6 us, the
-  rest Python. It is bound by per-operation overhead, not arithmetic (it grows ~1.8x from 256 to
-  1024 points). What brought it from 14.5 ms to under 10 ms: running inference under
-  `torch.inference_mode` instead of `no_grad` (-20 %: no autograd bookkeeping per op), and fewer
-  ops per iteration (the rotation as one `addcmul`, 6 instead of 7 point monomials, the damping
-  `H + lam diag(H) + eps I` and the sign of g folded into the reduction matrix, no host
-  synchronisation per iteration when no gradient is recorded). Tried and dropped:
-  `torch.compile` of the iteration (14.3 ms against 10.2 ms eager, after a 41-s compile: guards
-  and graph breaks around `cholesky_ex` cost more than the fused kernels save), calling the aten
-  `grid_sampler` directly (no difference), a gather-based bilinear sampler (3-4x slower than
-  `grid_sample`). Further gains need a fused kernel for the whole iteration.
+- LM (target 3 x 20 iterations <= 5 ms): without gradients (`localize`, eval) a whole level
+  is one call of a fused C++ kernel (`pureacl/model/lm_fast.py`, `csrc/lm_kernels.cpp`): per
+  iteration and point one bilinear lookup of the 3D+1 stacked channels read channels-last, the
+  Gram matrix of (r, dF/du, dF/dv), the reduced 3x3 normal equations accumulated in double and a
+  closed-form 3x3 Cholesky solve, with no tensor operation or Python between iterations. The
+  maps are built channels-last in one pass (`make_sat_level`), the covariance sums and the basin
+  grid (one kernel call over all poses, a vectorised log1p) likewise. The "PyTorch path" rows
+  time the reference path (`optimizer.backend=torch`), which training uses (autograd) and which
+  runs wherever the kernels cannot be built (one warning): ~35 tensor operations per iteration,
+  bound by per-operation overhead. `torch.compile` of that iteration was slower than eager.
 - The LM rows run all 3 x 20 iterations (no early stopping); `localize` stops early.
 - Contention: the two vCPUs behave like one physical core (a job on one slows tiny ops on the
   other by ~1.7x), so the benchmark must run with nothing else on the machine; the tiny-op gauge
@@ -122,10 +115,10 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
         st = model.lm_settings()
         st.early_stop = False
 
-        def lm(probs):
+        def lm(probs, settings=st):
             T = T_init.data
             for i, prob in enumerate(probs):
-                T, _, _ = optimize_level(prob, T, o["iterations"], model.log_damping[i].exp(), st)
+                T, _, _ = optimize_level(prob, T, o["iterations"], model.log_damping[i].exp(), settings)
             return T
 
         out[f"LM 3 x {o['iterations']} iterations, {int(valid.sum())} keypoints found"] = best_of(
@@ -133,6 +126,9 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
         P = model.conf["keypoints"]["num_per_camera"] * N
         padded = [pad_points(p, P) for p in problems]
         out[f"LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(lambda: lm(padded), repeats)
+        st_torch = dataclasses.replace(st, backend="torch")
+        out[f"PyTorch path: LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(
+            lambda: lm(padded, st_torch), repeats)
         out["whole frame (localize, early stop)"] = best_of(
             lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
                              b["T_init"]), repeats)
@@ -141,30 +137,35 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
         n_poses = n_poses**2 * (2 * round(basin["yaw_deg"] / basin["yaw_step_deg"]) + 1)
         out[f"basin search (coarsest level, {n_poses} poses, {basin['max_points']} points)"] = best_of(
             lambda: model.basin(problems[0], T_init.data, st), repeats)
-        model.conf["optimizer"]["basin"]["enabled"] = True
+        out["PyTorch path: basin search"] = best_of(lambda: model.basin(problems[0], T_init.data, st_torch), repeats)
+        enabled = basin["enabled"]
+        basin["enabled"] = True
         try:
             out["whole frame with the basin search"] = best_of(
                 lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
                                  b["sat_camera"], b["T_init"]), repeats)
         finally:
-            model.conf["optimizer"]["basin"]["enabled"] = False
+            basin["enabled"] = enabled
     return out
 
 
 # stable JSON keys of `--json`: row-name prefix -> key
 JSON_KEYS = {"whole frame (localize": "frame_ms", "LM 3 x": "lm_ms", "features (SAFCE": "features_ms",
              "features, satellite": "sat_features_ms", "keypoints + fusion": "keypoints_ms",
-             "basin search": "basin_ms", "whole frame with the basin": "frame_basin_ms"}
+             "basin search": "basin_ms", "whole frame with the basin": "frame_basin_ms",
+             "PyTorch path: LM": "lm_torch_ms", "PyTorch path: basin": "basin_torch_ms"}
 
 
 def json_figures(res: dict[str, tuple[float, float, float]]) -> dict[str, float]:
     """Best wall ms per stage under the stable keys of :data:`JSON_KEYS` (the first LM row: the
-    keypoints found)."""
+    keypoints found), and the best process CPU ms under ``<key minus _ms>_cpu_ms`` (less
+    inflated than wall time when other jobs preempt the benchmark)."""
     out: dict[str, float] = {}
-    for name, (best, _, _) in res.items():
+    for name, (best, _, cpu) in res.items():
         for prefix, key in JSON_KEYS.items():
             if name.startswith(prefix) and key not in out:
                 out[key] = round(best, 3)
+                out[key[:-3] + "_cpu_ms"] = round(cpu, 3)
     return out
 
 
@@ -248,13 +249,18 @@ def main() -> None:
         model = load_model(args.checkpoint)
     else:
         model = PureACL().eval()
-    figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint}
+    with torch.inference_mode():  # builds the LM kernels on first use
+        kernels = lm_fast.kernels_for_maps(torch.zeros(1), model.conf["optimizer"]["backend"])
+    figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint,
+                     "lm_backend": "cpp" if kernels is not None else "torch"}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
     lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
              f"{args.threads} thread(s), best / median of {args.repeats} repeats, best of {args.runs} runs, ms; "
              f"load average {load:.1f} at the start",
-             f"- parameters: {num_parameters(model):,} (default config, `pureacl/configs/model_cpu.yaml`)", ""]
+             f"- parameters: {num_parameters(model):,} ({args.checkpoint or 'default config'}); LM backend: "
+             f"{figures['lm_backend']} (`optimizer.backend` / `$PUREACL_LM_BACKEND`; the 'PyTorch path' rows force "
+             "`torch`)", ""]
     for name, (N, W, H) in RIGS.items():
         runs = [bench_rig(model, make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
         res = {k: tuple(min(r[k][i] for r in runs) for i in range(3)) for k in runs[0]}

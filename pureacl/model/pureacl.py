@@ -46,13 +46,19 @@ class PureACL(nn.Module):
     default_conf: dict[str, Any] = {
         "backbone": {"encoder_channels": [16, 32, 64, 64], "first_stride": 2, "output_strides": [8, 4, 2],
                      "feature_dims": [16, 16, 16], "norm": "group"},
-        "embedding": {"enabled": True, "max_distance": 200.0, "sat_height": -1.0, "no_ground_value": 0.0},
+        "embedding": {"enabled": True, "max_distance": 200.0, "sat_height": -1.0, "no_ground_value": 0.0,
+                      # satellite embedding relative to T_init (trained design) or, as a diagnostic of
+                      # a per-area feature cache, to a north-up reference sat_reference_offset_m (E, N)
+                      # from T_init ("area"; docs/BENCHMARKS.md "LM and frame speed, round 2")
+                      "sat_reference": "init", "sat_reference_offset_m": [0.0, 0.0]},
         "confidence": {"mode": "dual"},  # dual (V and O) | single (ablation: one map, O = 1)
         "keypoints": {"mode": "vokd", "num_per_camera": 256, "patch_size": 8, "max_distance": 100.0},
         "fusion": {"mode": "max"},  # max | mean
         "optimizer": {"iterations": 20, "train_iterations": 5, "damping": 0.01, "learn_damping": True,
                       "robust": "cauchy", "robust_scale": 0.25, "grad_mode": "central", "early_stop": True,
                       "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True,
+                      # inference without gradients: auto | cpp | torch (pureacl.model.lm_fast)
+                      "backend": "auto",
                       # inference only: dense cost search over the prior's window on the coarsest
                       # level; the LM starts in its best basin, its landscape feeds the covariance
                       "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.5, "yaw_deg": 15.0,
@@ -104,7 +110,7 @@ class PureACL(nn.Module):
     def lm_settings(self) -> LMSettings:
         o = self.conf["optimizer"]
         return LMSettings(o["robust"], o["robust_scale"], o["min_points"], o["early_stop"] and not self.training,
-                          o["tol_translation"], o["tol_yaw"])
+                          o["tol_translation"], o["tol_yaw"], o["backend"])
 
     def _inputs(self, batch: Mapping[str, Any]):
         missing = [k for k in REQUIRED_KEYS if k not in batch]
@@ -155,7 +161,13 @@ class PureACL(nn.Module):
         grd_in, sat_in = images.flatten(0, 1), sat_image
         if e["enabled"]:
             emb_g = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
-            emb_s = satellite_embedding(sat_camera, T_init, tuple(sat_image.shape[-2:]), e["max_distance"],
+            T_emb = T_init
+            if e["sat_reference"] == "area":
+                off = torch.as_tensor(e["sat_reference_offset_m"], dtype=T_init.data.dtype, device=T_init.data.device)
+                T_emb = Pose2(torch.cat([T_init.data[:, :2] + off, torch.zeros_like(T_init.data[:, 2:])], -1))
+            elif e["sat_reference"] != "init":
+                raise ValueError(f"embedding.sat_reference must be init or area, got {e['sat_reference']!r}")
+            emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
                                         e["sat_height"])
             grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)
             sat_in = torch.cat([sat_in, emb_s], 1)
@@ -191,7 +203,7 @@ class PureACL(nn.Module):
         for lv, g in zip(sat, fused):
             cam_l = sat_cam.scale(lv.feat.shape[-1] / sat_image.shape[-1])
             problems.append(LevelProblem(p3D, valid, g.f, g.V * g.O,
-                                         make_sat_level(lv.feat, lv.V, lv.O, cam_l, o["grad_mode"])))
+                                         make_sat_level(lv.feat, lv.V, lv.O, cam_l, o["grad_mode"], o["backend"])))
         st = self.lm_settings()
         iters = o["train_iterations"] if self.training else o["iterations"]
         T, T_levels = T_init.data, []
