@@ -21,8 +21,8 @@ from ..data.sample import resize_images
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_errors
 from ..geometry.conventions import wrap_angle
 from .backbone import UNet
+from .camera_fusion import fuse_levels
 from .embedding import ground_embedding, satellite_embedding
-from .fusion import fuse_levels
 from .keypoints import candidate_mask, detect_keypoints, merged_confidence
 from .optimizer import (
     BasinResult,
@@ -81,7 +81,8 @@ class PureACL(nn.Module):
         # inlier model, p = 1) and cov_map = cov_scale * Sigma_LM + basin_weight * Sigma_basin
         # + outlier_weight * (1 - p) * diag(outlier_cov)
         "uncertainty": {"basin_weight": 0.0, "outlier_weight": 0.0, "outlier_cov": [1.0, 1.0, 0.01],
-                        "inlier_coef": [], "inlier_bias": 0.0},
+                        "inlier_coef": [], "inlier_bias": 0.0,
+                        "inlier_features": []},  # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
         # the input the model was trained at, recorded by the first training forward pass:
         # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
         # them), sat_size (px) and sat_mpp (m/px) of the satellite patch (see native_patch)
@@ -220,7 +221,10 @@ class PureACL(nn.Module):
             T_levels.append(Pose2(wrap_pose(T)))
         cov_lm, cost, num = covariance(problems[-1], T, st)
         pose = T_levels[-1]
-        quality = {"cost": cost, "num_points": num, "iterations": its, "converged": converged}
+        quality = {"cost": cost, "num_points": num, "iterations": its, "converged": converged,
+                   "init_shift_m": (T[:, :2] - T_init.data[:, :2]).norm(dim=-1)}   # how far the LM moved
+        if basin is not None:                                # how far the LM left the best basin's grid pose
+            quality["basin_shift_m"] = (T[:, :2] - basin.T_best[:, :2]).norm(dim=-1)
         cov_map = self.calibrated(cov_lm, basin, quality)
         return {
             "T_init": T_init, "T_levels": T_levels, "pose": pose,
@@ -254,7 +258,7 @@ class PureACL(nn.Module):
         if u["basin_weight"] > 0:
             cov = torch.where(finite, cov + u["basin_weight"] * basin.cov.to(cov), cov)
         if u["inlier_coef"]:
-            x = inlier_features(quality)
+            x = inlier_features(quality, u["inlier_features"] or INLIER_FEATURES)
             coef = torch.as_tensor(u["inlier_coef"], dtype=x.dtype, device=x.device)
             p = torch.sigmoid(x @ coef + u["inlier_bias"])
             quality["inlier_prob"] = p
@@ -328,20 +332,41 @@ def reprojection_error(p3D_body: torch.Tensor, valid: torch.Tensor, T_est: Pose2
     return (d * m).sum(-1) / m.sum(-1).clamp(min=1)
 
 
-# per-frame quality features of the inlier model, in this order (see :func:`inlier_features`)
+def _lg(x: torch.Tensor, floor: float) -> torch.Tensor:
+    x = x.to(torch.float64)
+    return torch.where(torch.isfinite(x), x, torch.full_like(x, 1e6)).clamp(min=floor).log()
+
+
+# per-frame quality features an inlier model can use, by name: [B] float64 from a quality dict
+INLIER_FEATURE_FNS = {
+    "log_cost": lambda q: _lg(q["cost"], 1e-6),
+    "log_basin_margin": lambda q: _lg(q["basin_margin"], 1e-3),
+    "log_basin_sigma": lambda q: _lg(q["basin_sigma_m"], 1e-3),
+    "log_lm_sigma": lambda q: _lg(q["lm_sigma_m"], 1e-4),
+    "log_points": lambda q: _lg(q["num_points"].to(torch.float64), 1.0),
+    "converged": lambda q: q["converged"].to(torch.float64),
+    "log_init_shift": lambda q: _lg(q["init_shift_m"], 1e-2),
+    "log_basin_shift": lambda q: _lg(q["basin_shift_m"], 1e-2),
+    "log_yaw_sigma": lambda q: _lg(q["lm_cov"][:, 2, 2].clamp(min=0).sqrt(), 1e-5),
+    "log_basin_yaw_sigma": lambda q: _lg(q["basin_cov"][:, 2, 2].clamp(min=0).sqrt(), 1e-5),
+    "log_basin_aniso": lambda q: _lg(_aniso(q["basin_cov"]), 1.0),
+}
+# the features of a checkpoint whose conf.uncertainty.inlier_features is empty (the first inlier model)
 INLIER_FEATURES = ("log_cost", "log_basin_margin", "log_basin_sigma", "log_lm_sigma", "log_points", "converged")
 
 
-def inlier_features(quality: Mapping[str, torch.Tensor]) -> torch.Tensor:
-    """``[B, F]`` features of :data:`INLIER_FEATURES` from a quality dict (basin entries needed)."""
-    def lg(x: torch.Tensor, floor: float) -> torch.Tensor:
-        x = x.to(torch.float64)
-        return torch.where(torch.isfinite(x), x, torch.full_like(x, 1e6)).clamp(min=floor).log()
+def _aniso(cov: torch.Tensor) -> torch.Tensor:
+    """[B] ratio of the larger to the smaller position eigenvalue of ``cov [B, 3, 3]``."""
+    ev = torch.linalg.eigvalsh(cov[:, :2, :2].to(torch.float64)).clamp(min=1e-12)
+    return ev[:, 1] / ev[:, 0]
 
-    q = quality
-    return torch.stack([lg(q["cost"], 1e-6), lg(q["basin_margin"], 1e-3), lg(q["basin_sigma_m"], 1e-3),
-                        lg(q["lm_sigma_m"], 1e-4), lg(q["num_points"].to(torch.float64), 1.0),
-                        q["converged"].to(torch.float64)], -1)
+
+def inlier_features(quality: Mapping[str, torch.Tensor], names=INLIER_FEATURES) -> torch.Tensor:
+    """``[B, F]`` the named features (:data:`INLIER_FEATURE_FNS`) from a quality dict (basin entries needed)."""
+    unknown = [n for n in names if n not in INLIER_FEATURE_FNS]
+    if unknown:
+        raise ValueError(f"unknown inlier features {unknown}; known: {sorted(INLIER_FEATURE_FNS)}")
+    return torch.stack([INLIER_FEATURE_FNS[n](quality) for n in names], -1)
 
 
 def wrong_poses(T_gt: torch.Tensor, K: int, min_m: float, max_m: float, max_yaw: float) -> list[torch.Tensor]:

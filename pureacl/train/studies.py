@@ -21,7 +21,7 @@ from ..config import merge_strict, open_section
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
 from ..model.api import RIGS, model_from_checkpoint, training_data
-from ..model.pureacl import INLIER_FEATURES, inlier_features
+from ..model.pureacl import INLIER_FEATURE_FNS, INLIER_FEATURES, inlier_features
 from ..paths import weights_dir
 from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
 from .calibration import (
@@ -54,6 +54,10 @@ DEFAULT_EVAL_CONF: dict[str, Any] = {
                     "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
     "figure": {"frames": [0, 1]},
     "progress": True,
+    # calibrate: the inlier model's features (names of INLIER_FEATURE_FNS; [] = INLIER_FEATURES) and an
+    # optional .npz that receives every known feature and the errors of the val and test frames
+    "inlier_features": [],
+    "calibration_dump": "",
 }
 
 # name -> (model conf override, dataset conf override, needs a checkpoint trained with it)
@@ -259,7 +263,8 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         model.cov_scale.fill_(current * k)
         out.update({"fitted_factor": k, "cov_scale": current * k, "val": calibration_report(nees_val / k)})
     else:
-        X = inlier_features({n: torch.as_tensor(v) for n, v in val.quality.items()}).numpy()
+        names = list(conf["inlier_features"] or INLIER_FEATURES)
+        X = inlier_features({n: torch.as_tensor(v) for n, v in val.quality.items()}, names).numpy()
         err_val = e_val[:, :2].norm(dim=-1).numpy()
         inlier = err_val <= INLIER_RADIUS_M
         coef, bias = fit_logistic(X, inlier)
@@ -271,11 +276,12 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         model.cov_scale.fill_(current * k)
         model.conf["uncertainty"] = {"basin_weight": float(k * b), "outlier_weight": float(k * c),
                                      "outlier_cov": [float(v) for v in out_cov],
-                                     "inlier_coef": [float(v) for v in coef], "inlier_bias": float(bias)}
+                                     "inlier_coef": [float(v) for v in coef], "inlier_bias": float(bias),
+                                     "inlier_features": names}
         out.update({"fitted_factor": k, "cov_scale": current * k, "basin_weight": float(k * b),
                     "outlier_weight": float(k * c), "outlier_cov": [float(v) for v in out_cov],
                     "mix_table": table,
-                    "inlier_model": {"features": list(INLIER_FEATURES), "coef": [float(v) for v in coef],
+                    "inlier_model": {"features": names, "coef": [float(v) for v in coef],
                                      "bias": float(bias), "val_inliers": float(inlier.mean()),
                                      "val_auroc_error_gt_1m": auroc(1 - p, ~inlier)}})
     test = run_model(model, test_ds, int(conf["batch_size"]), conf["progress"], "calibration (test)")
@@ -292,10 +298,27 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         p = np.asarray(test.quality["inlier_prob"], np.float64)
         out["test"]["auroc_error_gt_1m"] = auroc(1 - p, err_m > INLIER_RADIUS_M)
         out["test"]["frames_error_gt_1m"] = int((err_m > INLIER_RADIUS_M).sum())
+    if conf["calibration_dump"]:
+        _dump_features(conf["calibration_dump"], {"val": (val, e_val), "test": (test, e_test)})
     if path is not None:
         plot_calibration(nees_test, None, path)
         plot_reliability(out["reliability"], Path(path).with_name(Path(path).stem + "_reliability.png"))
     return out
+
+
+def _dump_features(path: str | Path, splits: Mapping[str, tuple[FrameResults, torch.Tensor]]) -> None:
+    """``{split}_{feature}`` [F] for every feature the quality dicts allow, ``{split}_error`` [F, 3]."""
+    arrays = {}
+    for split, (res, err) in splits.items():
+        q = {n: torch.as_tensor(v) for n, v in res.quality.items()}
+        for name, fn in INLIER_FEATURE_FNS.items():
+            try:
+                arrays[f"{split}_{name}"] = fn(q).numpy()
+            except KeyError:                 # e.g. no basin search: no basin features
+                continue
+        arrays[f"{split}_error"] = err.numpy()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
 
 
 def plot_reliability(rows: list[dict], path: str | Path) -> Path:

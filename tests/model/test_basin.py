@@ -109,3 +109,20 @@ def test_basin_level_option_searches_the_chosen_level(build, monkeypatch):
         with torch.no_grad():
             PureACL(conf).eval()(b)
     assert seen[0] < seen[1]  # level 1 is finer than level 0 (the coarsest)
+
+
+def test_named_inlier_features_and_shift_quality(build):
+    from pureacl.model.pureacl import INLIER_FEATURE_FNS
+
+    q = {"cost": torch.tensor([0.5, 2.0]), "basin_margin": torch.tensor([0.3, 0.01]),
+         "basin_sigma_m": torch.tensor([0.2, 3.0]), "lm_sigma_m": torch.tensor([0.1, 0.4]),
+         "num_points": torch.tensor([200, 20]), "converged": torch.tensor([True, False]),
+         "init_shift_m": torch.tensor([1.0, 4.0]), "basin_shift_m": torch.tensor([0.1, 2.0]),
+         "lm_cov": torch.eye(3).repeat(2, 1, 1) * 0.01,
+         "basin_cov": torch.diag(torch.tensor([4.0, 1.0, 0.01]))[None].repeat(2, 1, 1)}
+    x = inlier_features(q, list(INLIER_FEATURE_FNS))
+    assert x.shape == (2, len(INLIER_FEATURE_FNS)) and bool(torch.isfinite(x).all())
+    assert torch.equal(inlier_features(q), inlier_features(q, INLIER_FEATURES))       # default: the first model's
+    assert x[0, list(INLIER_FEATURE_FNS).index("log_basin_aniso")].item() == pytest.approx(math.log(4.0))
+    with pytest.raises(ValueError, match="unknown inlier features"):
+        inlier_features(q, ["log_cost", "no_such_feature"])
