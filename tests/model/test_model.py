@@ -8,8 +8,8 @@ import torch
 from pureacl.geometry import Camera, Pose2, Pose3, camera_extrinsics, lift_to_ground
 from pureacl.model import PureACL, load_model, localize, native_patch, save_checkpoint
 from pureacl.model.backbone import LevelOutput
+from pureacl.model.camera_fusion import fuse_levels
 from pureacl.model.embedding import ground_embedding, satellite_embedding
-from pureacl.model.fusion import fuse_levels
 from pureacl.model.keypoints import Keypoints, candidate_mask, detect_keypoints, merged_confidence
 
 SMALL = {"backbone": {"encoder_channels": [8, 8, 16, 16]}, "keypoints": {"num_per_camera": 64}}
