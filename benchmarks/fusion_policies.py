@@ -20,7 +20,7 @@ import numpy as np
 
 from fusion.drift import run_drift
 from fusion.drive import find_drive, read_drive
-from fusion.model_visual import model_visual
+from pureacl.app.model_visual import model_visual
 
 POLICIES: dict[str, dict] = {
     "gate only": {},

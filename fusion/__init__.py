@@ -6,12 +6,12 @@ importing a light submodule (``fusion.metrics``, ``fusion.drive``) does not impo
 
 from __future__ import annotations
 
-import importlib
-
 __all__ = ["FusionEngine", "GateResult", "default_conf"]
 
 
 def __getattr__(name: str):
     if name in __all__:
-        return getattr(importlib.import_module("fusion.engine"), name)
+        from . import engine  # gtsam and scipy: only when an engine name is asked for
+
+        return getattr(engine, name)
     raise AttributeError(f"module 'fusion' has no attribute {name!r}")

@@ -159,7 +159,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
               closed_loop: ClosedLoop | None = None) -> DriftResult:
     """All five methods on one drive. ``visual`` overrides the simulated PureACL results;
     ``closed_loop`` produces them inside the online run instead, from the engine's prediction
-    (as ``pureacl serve`` does; see :func:`fusion.model_visual.closed_loop_localizer`)."""
+    (as ``pureacl serve`` does; see :func:`pureacl.app.model_visual.closed_loop_localizer`)."""
     conf = merge_strict(drift_conf, conf or {})
     conf["engine"] = _sensor_spec(drive, conf["engine"])
     vc = conf["visual"]

@@ -1,5 +1,5 @@
 # `pureacl demo` (= `make demo`): the whole system on one simulator town the shipped weights never saw.
-# Every key: pureacl/demo.py DEFAULT_CONF. Overrides: `pureacl demo sim.duration_s=60 replay.rate=1`.
+# Every key: pureacl/app/demo.py DEFAULT_CONF. Overrides: `pureacl demo sim.duration_s=60 replay.rate=1`.
 sim:
   seed: 42                  # town seed 42000; the demo refuses to run on a town of a training dataset
   origin: {lat: 48.95, lon: 8.50}   # ~7 km from the training towns (sim_default: 49.011..49.081, 8.416..8.431)

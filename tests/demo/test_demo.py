@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from pureacl import cli
+from pureacl.app import cli
+from pureacl.app.demo import METHODS, build_conf, check_unseen, sim_conf_of
 from pureacl.config import ConfigError
-from pureacl.demo import METHODS, build_conf, check_unseen, sim_conf_of
 
 
 def _children() -> list[int]:

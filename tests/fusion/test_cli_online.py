@@ -10,7 +10,7 @@ from fusion.drive import read_drive
 from fusion.engine import FusionEngine
 from fusion.smoother import read_log, read_tum, replay_online
 from fusion.synthetic import write_synthetic_drive
-from pureacl.cli import main
+from pureacl.app.cli import main
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from fusion.drift import _events, _feed, drift_conf, simulate_visual
 from fusion.drive import read_drive
 from fusion.engine import FusionEngine
 from fusion.synthetic import write_synthetic_drive
-from pureacl.cli import build_parser, pull_overrides
+from pureacl.app.cli import build_parser, pull_overrides
 
 
 @pytest.fixture(scope="module")

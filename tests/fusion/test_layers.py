@@ -1,8 +1,10 @@
 """Architecture rules: fusion's API is torch-free, the light commands stay light, and the layers show."""
 
+import ast
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 PROBE = ("import sys; {stmt}; "
          "print(__import__('json').dumps(sorted(m for m in sys.modules if m.split('.')[0] in {mods!r})))")
@@ -24,5 +26,60 @@ def test_covariance_helper_and_geo_origin_import_no_torch():
 
 
 def test_smooth_help_imports_nothing_heavy():
-    stmt = ("from pureacl.cli import main\ntry:\n    main(['smooth', '--help'])\nexcept SystemExit:\n    pass")
+    stmt = ("from pureacl.app.cli import main\ntry:\n    main(['smooth', '--help'])\nexcept SystemExit:\n    pass")
     assert _loaded(f"exec({stmt!r})") == set()
+
+
+# ----------------------------------------------------------------------------- layering by parsing imports
+ROOT = Path(__file__).resolve().parents[2]
+LIBRARY = ["pureacl/geometry", "pureacl/data", "pureacl/model", "pureacl/sim", "pureacl/train"]
+
+
+def _imports(path: Path) -> list[str]:
+    """Absolute module names ``path`` imports (relative imports resolved against its package)."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    package = parts if parts[-1] == "__init__" else parts[:-1]
+    package = [p for p in package if p != "__init__"]
+    out = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = package[: len(package) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            out += [mod] if node.module else [f"{mod}.{a.name}" for a in node.names]
+    return out
+
+
+def _violations(folders: list[str], banned: tuple[str, ...]) -> list[str]:
+    bad = []
+    for folder in folders:
+        for f in sorted((ROOT / folder).rglob("*.py")):
+            for m in _imports(f):
+                if any(m == b or m.startswith(b + ".") for b in banned):
+                    bad.append(f"{f.relative_to(ROOT)} imports {m}")
+    return bad
+
+
+def test_library_layers_import_no_fusion_service_or_app():
+    assert _violations(LIBRARY, ("fusion", "service", "pureacl.app")) == []
+
+
+def test_fusion_imports_no_torch_model_or_app():
+    assert _violations(["fusion"], ("torch", "pureacl.model", "pureacl.app", "service")) == []
+
+
+def test_service_never_imports_the_application():
+    assert _violations(["service"], ("pureacl.app",)) == []
+
+
+def test_application_layer_uses_plain_imports():
+    """No importlib strings in the CLI and the application modules: their imports say what they use."""
+    assert _violations(["pureacl/app"], ("importlib",)) == []
+    assert "importlib" not in (ROOT / "pureacl/cli.py").read_text()
+
+
+def test_the_import_parser_resolves_relative_imports():
+    assert "pureacl.model.optimizer" in _imports(ROOT / "pureacl/model/pureacl.py")
+    assert "fusion.factors" in _imports(ROOT / "fusion/engine.py")
+    assert "pureacl.config.load_config" not in _imports(ROOT / "pureacl/app/cli.py")

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fusion.drive import find_drive, read_drive
-from fusion.model_visual import model_visual
+from pureacl.app.model_visual import model_visual
 from pureacl.config import merge_strict
 from pureacl.data.tiles import MapCoverageError, TileSource
 from pureacl.model import native_patch
@@ -69,7 +69,7 @@ def test_configured_patch_and_off_map_frames(drive, monkeypatch, patch_calls, sh
         return real(self, lat, lon, size_px, mpp, **kw)
 
     monkeypatch.setattr(TileSource, "patch", off_map_on_odd_calls)
-    with caplog.at_level(logging.WARNING, logger="fusion.model_visual"):
+    with caplog.at_level(logging.WARNING, logger="pureacl.app.model_visual"):
         out = model_visual(drive, {"weights": str(shipped_front), "sat_size": 192})
     assert [m["key"] for m in out] == [0, 2, 4]
     assert set(patch_calls) == {(192, 0.32)}
@@ -91,7 +91,7 @@ class _Predicting:
 
 
 def test_closed_loop_cuts_the_patch_at_the_engine_prediction(drive, monkeypatch, shipped_front):
-    from fusion.model_visual import closed_loop_localizer
+    from pureacl.app.model_visual import closed_loop_localizer
 
     centres = []
     real = TileSource.patch
@@ -141,7 +141,7 @@ def test_closed_loop_takes_real_full_size_kitti_frames(drive, tmp_path, shipped_
     import csv
     import shutil
 
-    from fusion.model_visual import closed_loop_localizer
+    from pureacl.app.model_visual import closed_loop_localizer
     from pureacl.data.kitti import KittiDrive, load_calib, raw_root
     from pureacl.paths import kitti_sample_dir
 

@@ -5,14 +5,15 @@ import json
 import numpy as np
 import pytest
 
-from fusion import cli_drift, cli_smooth
 from fusion.drift import _events, _feed, drift_conf, simulate_visual
 from fusion.drive import read_drive
 from fusion.engine import FusionEngine
 from fusion.metrics import ate, nees, rpe
 from fusion.smoother import read_kitti, read_log, read_tum, smooth_log, write_kitti, write_tum
 from fusion.synthetic import write_synthetic_drive
-from pureacl.cli import build_parser
+from pureacl.app import drift as cli_drift
+from pureacl.app import smooth as cli_smooth
+from pureacl.app.cli import build_parser
 
 
 @pytest.fixture(scope="module")

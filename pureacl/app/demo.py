@@ -35,9 +35,35 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+import yaml
+import zenoh
+from tqdm import tqdm
 
-from .config import load_config, merge_strict, open_section
-from .paths import data_dir, weights_dir
+from fusion.drift import dead_reckon
+from fusion.drive import read_drive
+from fusion.metrics import ate
+from fusion.smoother import smooth_log
+from pureacl import report as R
+from pureacl.config import load_config, merge_strict, open_section
+from pureacl.data.sample import read_rgb_uint8
+from pureacl.data.tiles import TileSource
+from pureacl.geometry import Pose2, pose_errors
+from pureacl.model import FrameLocalizer, plot_confidence, rig_for
+from pureacl.model.api import read_checkpoint, training_data
+from pureacl.paths import data_dir, weights_dir
+from pureacl.sim.config import DEFAULT_CONF as SIM_DEFAULT
+from pureacl.sim.generate import generate, town_origin, town_seed
+from service.config import load_service_config
+from service.drive_events import events
+from service.echo import PoseCollector, query_json
+from service.journal import Journal
+from service.localizer import patch_geometry
+from service.protocol import Keys
+from service.replay import ReplayStats, replay_drive
+from service.server import Service
+from service.vehicles import load_vehicle_setup
+from service.zconf import client_conf, free_port, make_zenoh_config
 
 VEHICLE = "car1"
 PREFIX = "pureacl/v1"
@@ -141,8 +167,6 @@ def stage(name: str, timings: dict[str, float]) -> Iterator[None]:
 
 def sim_conf_of(conf: dict) -> dict:
     """The full ``pureacl sim`` config of the demo town: one cross-area town with one drive."""
-    from .sim.config import DEFAULT_CONF as SIM_DEFAULT
-
     s = conf["sim"]
     frames = int(s["frames"]) if s["frames"] else int(round(s["duration_s"] * s["frame_rate_hz"])) + 1
     if frames < 2:
@@ -168,18 +192,11 @@ def town_cache_dir(conf: dict, sim: dict) -> Path:
 def training_towns(checkpoint: Path, exclude: Path) -> list[tuple[int, Any, str]]:
     """(town seed, GeoOrigin, source) of every town of the shipped simulator configs, of the
     datasets named in the checkpoint's training config and of the datasets under ``data_dir()``."""
-    import yaml
-
-    from .sim.config import DEFAULT_CONF as SIM_DEFAULT
-    from .sim.generate import town_origin, town_seed
-
     sources: list[tuple[str, dict]] = []
     for name in ("sim_default", "sim_surround"):
         sources.append((name, load_config(SIM_DEFAULT, name)))
     roots = {p.parent for p in data_dir().glob("*/sim_config.yaml")}
     try:
-        from .model.api import read_checkpoint, training_data
-
         data = training_data(read_checkpoint(checkpoint).get("extra") or {})
         roots |= {Path(r) for r in [data.get("root"), *(data.get("extra_roots") or [])] if r}
     except Exception:  # noqa: BLE001 - a checkpoint without a training record: the configs above still count
@@ -198,8 +215,6 @@ def training_towns(checkpoint: Path, exclude: Path) -> list[tuple[int, Any, str]
 
 def check_unseen(sim: dict, checkpoint: Path, cache_root: Path, min_distance_m: float = 1000.0) -> None:
     """Raise if the demo town's seed or area is one of a training dataset's towns."""
-    from .sim.generate import town_origin, town_seed
-
     seed, origin = town_seed(sim, 0), town_origin(sim, 0)
     for s, o, src in training_towns(checkpoint, cache_root):
         if s == seed:
@@ -211,8 +226,6 @@ def check_unseen(sim: dict, checkpoint: Path, cache_root: Path, min_distance_m: 
 
 def ensure_town(sim: dict, folder: Path, progress: bool) -> Path:
     """Generate the town into ``folder`` unless it is already complete; returns the drive folder."""
-    from .sim.generate import generate
-
     if not (folder / "DATA_READY").exists():
         generate(sim, folder, progress=progress)
     drives = sorted(p.parent for p in (folder / "logs").glob("*/DONE"))
@@ -244,9 +257,6 @@ def _quiet_service_warnings() -> Iterator[None]:
 
 def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journal: Path) -> dict:
     """The service's config: one vehicle calibrated by the drive, listening on ``endpoint``."""
-    from service.config import load_service_config
-    from service.zconf import client_conf
-
     sc = conf["service"]
     threads = max(1, min(int(sc["threads"]), os.cpu_count() or 1))
     return load_service_config(update={
@@ -267,15 +277,6 @@ def _fresh(path: Path) -> Path:
 # ----------------------------------------------------------------------------- online stage
 def replay_and_collect(conf: dict, svc_conf: dict, drive: Path, endpoint: str, progress: bool) -> dict:
     """Start the service, replay the drive over zenoh, collect the poses; the service is closed on return."""
-    import zenoh
-    from tqdm import tqdm
-
-    from service.echo import PoseCollector, query_json
-    from service.protocol import Keys
-    from service.replay import ReplayStats, replay_drive
-    from service.server import Service
-    from service.zconf import client_conf, make_zenoh_config
-
     n_frames = sum(1 for _ in open(drive / "frames.csv")) - 1
     keys = Keys(PREFIX, VEHICLE)
     stop = threading.Event()
@@ -328,8 +329,6 @@ def replay_and_collect(conf: dict, svc_conf: dict, drive: Path, endpoint: str, p
 
 def _wait_for_service(session, keys, timeout: float) -> None:
     """Until the service answers its status query (its subscribers are declared by then)."""
-    from service.echo import query_json
-
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if query_json(session, keys.status, "status", timeout=1.0) is not None:
@@ -348,8 +347,6 @@ def _processed(status: dict | None) -> int:
 def _drain(session, keys, n_frames: int, timeout: float) -> dict:
     """Wait until the service has handled (processed or dropped) every published frame and its
     queues are empty; returns its last status."""
-    from service.echo import query_json
-
     deadline = time.monotonic() + timeout
     status: dict = {}
     pause = threading.Event()
@@ -377,10 +374,6 @@ def _match(gt_t: np.ndarray, t: np.ndarray, tol: float = 0.02) -> tuple[np.ndarr
 def error_series(gt_t: np.ndarray, gt: np.ndarray, t: np.ndarray, est: np.ndarray) -> dict[str, np.ndarray]:
     """Errors of estimates ``est`` [M, 3] at stamps ``t`` against the ground truth at the same stamps:
     ``stamps``, ``position`` (m), ``lateral``/``longitudinal`` (m, GT vehicle frame), ``yaw`` (rad), ``gt``, ``est``."""
-    import torch
-
-    from .geometry import Pose2, pose_errors
-
     i, j = _match(gt_t, np.asarray(t, float))
     est, ref = np.asarray(est, float).reshape(-1, 3)[i], gt[j]
     e = pose_errors(Pose2(torch.as_tensor(est, dtype=torch.float64)), Pose2(torch.as_tensor(ref, dtype=torch.float64)))
@@ -389,8 +382,6 @@ def error_series(gt_t: np.ndarray, gt: np.ndarray, t: np.ndarray, est: np.ndarra
 
 
 def table_row(name: str, s: dict[str, np.ndarray]) -> dict[str, Any]:
-    from fusion.metrics import ate
-
     if len(s["stamps"]) == 0:
         return {"method": name, "poses": 0, "ate_m": math.nan, "lateral_m": math.nan, "longitudinal_m": math.nan,
                 "yaw_deg": math.nan}
@@ -412,9 +403,6 @@ def gps_track(drive) -> tuple[np.ndarray, np.ndarray]:
 
 def smooth_journal(journal: Path, origin, fusion_conf: dict) -> tuple[np.ndarray, np.ndarray]:
     """Batch-smoothed trajectory of the service's journaled measurements (fusion.smoother)."""
-    from fusion.smoother import smooth_log
-    from service.journal import Journal
-
     j = Journal(journal)
     try:
         records = list(j.measurements(VEHICLE))
@@ -426,9 +414,6 @@ def smooth_journal(journal: Path, origin, fusion_conf: dict) -> tuple[np.ndarray
 
 def evaluate(drive_dir: Path, online: dict, journal: Path, svc_conf: dict) -> dict[str, dict[str, np.ndarray]]:
     """Error series of the five methods."""
-    from fusion.drift import dead_reckon
-    from fusion.drive import read_drive
-
     drive = read_drive(drive_dir)
     gt_t, gt = drive.gt_stamp, drive.gt_pose
     t_gps, gps = gps_track(drive)
@@ -460,16 +445,7 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
                       gt_t: np.ndarray, gt: np.ndarray) -> Path | None:
     """PureACL's confidence maps and keypoints on the middle PureACL frame, from the prior the
     service used (``init`` of its pose/visual message)."""
-    import torch
 
-    from service.drive_events import events
-    from service.localizer import patch_geometry
-    from service.vehicles import load_vehicle_setup
-
-    from .data.sample import read_rgb_uint8
-    from .data.tiles import TileSource
-    from .geometry import Pose2
-    from .model import FrameLocalizer, plot_confidence, rig_for
 
     if not visual:
         return None
@@ -499,11 +475,7 @@ def confidence_figure(path: Path, drive_dir: Path, checkpoint: Path, visual: lis
 
 def satellite_background(drive_dir: Path, size_px: int = 1200) -> tuple[np.ndarray, list[float]] | None:
     """The whole town's satellite image (north-up, from its XYZ tiles) and its extent (ENU metres)."""
-    import yaml
 
-    from fusion.drive import read_drive
-
-    from .data.tiles import TileSource
 
     drive = read_drive(drive_dir)
     root, tiles = drive_dir.parents[1], drive.meta["tiles"]
@@ -520,8 +492,6 @@ def satellite_background(drive_dir: Path, size_px: int = 1200) -> tuple[np.ndarr
 
 def write_report(out: Path, conf: dict, drive_dir: Path, checkpoint: Path, svc_conf: dict, online: dict,
                  series: dict, rows: list[dict], details: dict) -> Path:
-    from . import report as R
-
     gt_t, gt = series["odometry only"]["stamps"], series["odometry only"]["gt"]
     fused = online["fused"]
     tracks = {k: s["est"] for k, s in series.items()}
@@ -589,8 +559,6 @@ def run_demo(conf: dict, out: str | Path = "runs/demo", progress: bool = True) -
         print(f"[demo] {'reused' if reused else 'generated'} town seed {sim['seed']} ({folder}): drive {drive.name}, "
               f"{n} frames at {sim['drive']['rate_hz']:g} Hz, GPS {sim['gps']['rate_hz']:g} Hz, "
               f"odometry {sim['odom']['rate_hz']:g} Hz", flush=True)
-    from service.zconf import free_port
-
     journal = _fresh(out / "service_journal.sqlite")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     svc_conf = service_conf(conf, drive, checkpoint, endpoint, journal)

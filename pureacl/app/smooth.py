@@ -27,11 +27,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from fusion.engine import default_conf
+    from fusion.smoother import read_log, replay_online, smooth_log, write_cov, write_kitti, write_tum
     from pureacl.config import load_config, merge_strict
     from pureacl.geometry.geodesy import GeoOrigin
-
-    from .engine import default_conf
-    from .smoother import read_log, replay_online, smooth_log, write_cov, write_kitti, write_tum
 
     header, records = read_log(args.log)
     base = merge_strict(default_conf, header.get("conf") or {})   # the online run's settings, if logged

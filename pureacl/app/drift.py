@@ -1,4 +1,8 @@
-"""``pureacl drift``: the drift-reduction experiment on one drive (table, JSON, PNGs)."""
+"""``pureacl drift``: the drift-reduction experiment on one drive (table, JSON, PNGs).
+
+Simulated PureACL fixes by default (:func:`fusion.drift.run_drift`); ``--visual model`` runs the real model
+(:mod:`pureacl.app.model_visual`, torch), imported only then.
+"""
 
 from __future__ import annotations
 
@@ -8,12 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
+from fusion.drift import drift_conf, run_drift
+from fusion.drive import find_drive, read_drive
+from fusion.smoother import write_tum
 from pureacl.config import load_config
 
-from .drift import drift_conf, run_drift
-from .drive import find_drive, read_drive
 from .plots import plot_errors, plot_trajectories
-from .smoother import write_tum
 
 METHODS = ["odometry", "gps_odometry", "visual", "fused_online", "fused_offline"]
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
 import matplotlib
@@ -11,7 +10,8 @@ matplotlib.use("Agg", force=False)
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .drive import Drive  # noqa: E402
+from fusion.drive import Drive  # noqa: E402
+from pureacl.data.tiles import TileSource  # noqa: E402
 
 __all__ = ["plot_trajectories", "plot_errors"]
 
@@ -20,14 +20,13 @@ STYLE = {"odometry": "tab:gray", "gps_odometry": "tab:orange", "visual": "tab:gr
 
 
 def _background(ax, drive: Drive, gt: np.ndarray) -> bool:
-    """Draw the satellite patch under the drive when tiles and ``pureacl.data.tiles`` exist."""
+    """Draw the satellite patch under the drive when its tiles exist."""
     tiles = drive.meta.get("tiles") or {}
     try:
-        TileSource = importlib.import_module("pureacl.data.tiles").TileSource
         folder = Path(tiles["folder"])
         folder = folder if folder.is_absolute() else drive.path.parents[1] / folder
         src = TileSource(folder, int(tiles["zoom"]))
-    except (ImportError, AttributeError, KeyError, TypeError, OSError):
+    except (KeyError, TypeError, OSError):
         return False
     c = 0.5 * (gt[:, :2].min(0) + gt[:, :2].max(0))
     span = float(np.ptp(gt[:, :2], axis=0).max()) + 100.0

@@ -24,12 +24,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from fusion.drive import Drive
 from pureacl.data.sample import read_rgb_uint8
 from pureacl.data.tiles import MapCoverageError, TileSource
 from pureacl.geometry import Pose2, perturb_pose
 from pureacl.model import CameraRig, FrameLocalizer
-
-from .drive import Drive
 
 __all__ = ["model_conf", "model_visual", "closed_loop_localizer", "drive_rig", "drive_localizer"]
 
