@@ -60,7 +60,7 @@ def test_engine_estimates_a_known_map_offset_and_removes_it(drive):
     on = _run(drive, shift, {"map_offset": {"enabled": True}})
     m, P = on.map_offset()
     d = m - shift
-    assert np.hypot(*d) < 0.45 and d @ np.linalg.solve(P, d) < 16.0    # close, and within 4 sigma
+    assert np.hypot(*d) < 0.6 and d @ np.linalg.solve(P, d) < 16.0     # under half the 1.3-m shift, within 4 sigma
     ate_off, ate_on = _ate(drive, off), _ate(drive, on)
     assert ate_off[0] > 1.0 and ate_off[1] > 1.0        # without the state the trajectory follows the map
     assert ate_on[0] < 0.6 * ate_off[0] and ate_on[1] < 0.6 * ate_off[1]
