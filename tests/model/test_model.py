@@ -257,3 +257,18 @@ def test_backbone_has_no_train_eval_drift(build):
     out_eval = model.backbone(x)
     for a, c in zip(out_train, out_eval):
         assert torch.allclose(a.feat, c.feat, atol=1e-6)
+
+
+def test_unit_channels_equals_f_normalize_values_and_gradients():
+    import torch.nn.functional as F
+
+    from pureacl.model.backbone import unit_channels
+
+    x = torch.randn(2, 16, 5, 7, dtype=torch.float64, requires_grad=True)
+    x0 = x.detach().clone()
+    x0[0, :, 0, 0] = 0.0                       # a zero vector stays zero, as with F.normalize
+    assert torch.allclose(unit_channels(x0), F.normalize(x0, dim=1), atol=1e-12)
+    w = torch.randn_like(x)
+    g1, = torch.autograd.grad((unit_channels(x) * w).sum(), x)
+    g2, = torch.autograd.grad((F.normalize(x, dim=1) * w).sum(), x)
+    assert torch.allclose(g1, g2, atol=1e-10)
