@@ -87,6 +87,7 @@ def plot(result: dict, path: Path) -> None:
     ax[1].legend(fontsize=7)
     for a in ax:
         a.grid(alpha=0.3)
+        a.xaxis.get_major_locator().set_params(integer=True)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
