@@ -21,30 +21,38 @@ special: odometry carries the estimate and its covariance grows, so the gate wid
 Order independence: the factors a measurement produces depend only on the measurement and
 the frame stamps, so :meth:`FusionEngine.smooth` (batch LM over all stored factors) returns
 the same estimate whatever the arrival order, provided the same gate decisions.
+
+The engine composes parts that each hold one kind of data: :class:`~fusion.gate.Gate` (chi-square tests
+and measurement factors), :class:`~fusion.initializer.Initializer` and :class:`~fusion.initializer.Streaks`
+(start-up and re-initialisation), :class:`~fusion.backend.Backend` (iSAM2 / fixed lag),
+:class:`~fusion.log.MeasurementLog`, :class:`~fusion.areas.MapAreas` and :mod:`fusion.batch` (the batch
+smoother shared with ``pureacl smooth``). The engine itself keeps the frames, the odometry, the segments
+and the decisions.
 """
 
 from __future__ import annotations
 
 import bisect
-import copy
-import json
 from collections import Counter, deque
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
 
 from pureacl.config import merge_strict
-from pureacl.geometry.covariance import cov_body_to_map, cov_map_to_body
+from pureacl.geometry.covariance import cov_body_to_map
 from pureacl.geometry.geodesy import GeoOrigin
 
 from . import factors as F
 from .adapter import enu_from_geodetic, frame_key, from_gtsam, to_gtsam
+from .areas import MapAreas
 from .backend import Backend
+from .batch import batch_optimize, link_consistent, marginals, segment_factors
+from .gate import Gate, GateResult, Measurement
+from .initializer import Initializer, Streaks, dead_reckoning
+from .log import MeasurementLog, write_log
 
-__all__ = ["FusionEngine", "GateResult", "default_conf"]
+__all__ = ["FusionEngine", "GateResult", "default_conf", "batch_optimize"]
 
 default_conf: dict = {
     "mode": "fixed_lag",                # "fixed_lag" (bounded cost, hours-long drives) or "full" (iSAM2 over all)
@@ -108,32 +116,6 @@ default_conf: dict = {
 }
 
 
-@dataclass
-class GateResult:
-    """Decision on one absolute measurement (never silently dropped)."""
-
-    accepted: bool
-    mahalanobis: float      # squared Mahalanobis distance of the innovation (chi-square statistic)
-    threshold: float        # chi-square gate it was compared with
-    reason: str             # ok | inflated | pending | gate | not_converged | too_late | unknown_frame | no_frame
-    kind: str               # "gps" | "visual"
-    key: int | None
-    stamp: float
-
-
-@dataclass
-class _Meas:
-    """A measurement waiting for a decision (start-up buffer, kidnap window)."""
-
-    kind: str
-    key: int
-    stamp: float
-    z: object               # gtsam.Pose2 (visual) or np.ndarray [2] (gps)
-    cov: np.ndarray         # [3,3] map axes (visual) or [2,2] ENU (gps)
-    reason: str = "ok"
-    extra: dict = field(default_factory=dict)
-
-
 class FusionEngine:
     """Online iSAM2 fusion; see the module docstring and docs/CONTRACTS.md "Fusion API"."""
 
@@ -153,24 +135,20 @@ class FusionEngine:
         if len(self._receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
-        mo = self.conf["map_offset"]
-        self._mo = bool(mo["enabled"])
+        self.areas = MapAreas(self.conf["map_offset"])
+        self._mo = self.areas.enabled
         self._area: dict[int, str] = {}            # map area of each frame (map_offset)
-        self._area_prior = {str(p["area"]): (np.asarray(p["offset"], float).reshape(2),
-                                             np.broadcast_to(np.asarray(p["sigma"], float), (2,)).copy())
-                            for p in mo["prior"]}
         self._offset_left: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}   # areas whose frames left
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
         self._counts: Counter = Counter()
-        self._log: list[dict] = [] if self.conf["record"] else None
+        self._log = MeasurementLog(origin.to_dict(), self.conf) if self.conf["record"] else None
         self._frozen: dict[int, np.ndarray] = {}   # final estimates of frames that left the solver
-        self._rejected: deque[_Meas] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
+        self._rejected: deque[Measurement] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
         self._closed: list[tuple[int, gtsam.NonlinearFactorGraph, list[str]]] = []   # earlier segments (full)
         self._accepted_ids: set[tuple[str, int, float]] = set()   # accepted measurements (full, for re-gating)
-        self._thr = {"visual": float(chi2.ppf(self.conf["visual"]["gate_prob"], 3)),
-                     "gps": float(chi2.ppf(self.conf["gps"]["gate_prob"], 2))}
+        self.gate = Gate(self.conf, self._mo, bool(self._receivers))
+        self.initializer = Initializer(self.conf["startup"], self.gate, self.areas)
         self._reset_segment(0)
-        self._header()
 
     # segments ------------------------------------------------------------------------------
     def _reset_segment(self, start: int) -> None:
@@ -183,17 +161,12 @@ class FusionEngine:
             self._counts["updates_before"] += old.updates
             self._counts["qr_fallbacks_before"] += old.fallbacks
         self.backend = Backend(self.conf)
-        self._buffer: list[_Meas] = []
-        self._recent: dict[str, list[_Meas]] = {"visual": [], "gps": []}   # current rejection streaks
+        self._buffer: list[Measurement] = []      # measurements waiting for start-up
+        self._streaks = Streaks(self.conf["kidnap"])   # current rejection streaks (re-initialisation)
         self._graph = gtsam.NonlinearFactorGraph()
         self._graph_kinds: list[str] = []
         self._last_key = start - 1           # last frame inside the solver
         self._freeze_next = start            # fixed lag: first frame whose estimate is not frozen yet
-
-    def _header(self) -> None:
-        if self._log is not None:
-            self._log.append({"type": "header", "version": 1, "origin": self.origin.to_dict(),
-                              "conf": copy.deepcopy(self.conf)})
 
     def _record(self, rec: dict) -> None:
         if self._log is not None:
@@ -331,7 +304,7 @@ class FusionEngine:
                 return self._decide(False, np.nan, np.nan, "low_inlier_prob", "visual", key, stamp)
             if pol["weight"]:
                 cov = cov / max(float(p_in), 0.05)
-        m = _Meas("visual", key, stamp, z, cov, reason)
+        m = Measurement("visual", key, stamp, z, cov, reason)
         return self._submit(m)
 
     # decisions -----------------------------------------------------------------------------
@@ -351,7 +324,7 @@ class FusionEngine:
         self._decisions.append(r)
         return r
 
-    def _submit(self, m: _Meas) -> GateResult:
+    def _submit(self, m: Measurement) -> GateResult:
         if not self.initialized or m.key < self.seg_start:
             if m.key < self.seg_start:
                 return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, m.extra.get("decided"))
@@ -360,54 +333,34 @@ class FusionEngine:
             return GateResult(False, float("nan"), float("nan"), "pending", m.kind, m.key, m.stamp)
         return self._process(m)
 
-    def _process(self, m: _Meas) -> GateResult:
+    def _process(self, m: Measurement) -> GateResult:
         """Gate one measurement against the predicted marginal of its frame, then add it."""
         undo = m.extra.get("decided")
         if m.key > self._last_key or not self.backend.alive(self.stamps[m.key]):
             return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, undo)
         d2, thr = self._gate_stat(m)
-        sub = self.conf[m.kind]
-        if sub["gate"] and d2 > thr:
+        if not self.gate.passes(m.kind, d2):
             self._rejected.append(m)
-            self._recent[m.kind].append(m)
+            self._streaks.rejected(m)
             result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp, undo)
             self._check_kidnap()
             return result
-        self._recent[m.kind].clear()
-        if m.kind == "visual":          # the precise sensor vouches for the estimate
-            self._recent["gps"].clear()
+        self._streaks.accepted(m.kind)
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(self._factor(m))
+        graph.add(self.gate.factor(m))
         self._push(graph, [m.kind])
         if self._keeps_graph():
             self._accepted_ids.add((m.kind, m.key, m.stamp))
         self.backend.update(graph, gtsam.Values(), {})
         return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp, undo)
 
-    def _gate_stat(self, m: _Meas) -> tuple[float, float]:
-        x_hat, P = self.backend.estimate(m.key), self.backend.marginal(m.key)
-        if m.kind == "visual" and self._mo:
-            mk = F.map_offset_key(m.key)
-            z, cov = F.shift_fix(m.z, m.cov, self.backend.estimate_point(mk), self.backend.marginal_key(mk))
-            e, S = F.visual_innovation(x_hat, P, z, cov)
-        elif m.kind == "visual":
-            e, S = F.visual_innovation(x_hat, P, m.z, m.cov)
-        elif self._receivers:
-            bk = F.gps_bias_key(m.key, m.extra.get("receiver", 0))
-            b = self.backend.estimate_point(bk)
-            e, S = F.gps_innovation(x_hat, P, m.z - b, m.cov + self.backend.marginal_key(bk))
-        else:
-            e, S = F.gps_innovation(x_hat, P, m.z, m.cov)
-        return F.mahalanobis2(e, S), self._thr[m.kind]
-
-    def _factor(self, m: _Meas):
-        sub = self.conf[m.kind]
-        if m.kind == "visual":
-            make = F.visual_offset_factor if self._mo else F.visual_factor
-            return make(m.key, m.z, m.cov, sub["kernel"], sub["k"])
-        if self._receivers:
-            return F.gps_bias_factor(m.key, m.extra.get("receiver", 0), m.z, m.cov, sub["kernel"], sub["k"])
-        return F.gps_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"])
+    def _gate_stat(self, m: Measurement) -> tuple[float, float]:
+        """(statistic, threshold) of a measurement against its frame's current marginal (and the marginal of the
+        map offset / GPS bias it also measures)."""
+        sk = self.gate.state_key(m.kind, m.key, m.receiver)
+        state = None if sk is None else (self.backend.estimate_point(sk), self.backend.marginal_key(sk))
+        d2 = self.gate.statistic(m.kind, self.backend.estimate(m.key), self.backend.marginal(m.key), m.z, m.cov, state)
+        return d2, self.gate.threshold[m.kind]
 
     def _keeps_graph(self) -> bool:
         return self.conf["store_graph"] and self.conf["mode"] == "full"
@@ -426,7 +379,7 @@ class FusionEngine:
         c = np.zeros(2) if self.conf["states"]["odometry"] else None
         prev = self.backend.estimate(key - 1)
         if self._mo:
-            self._area[key] = self._area_of(prev.compose(self._between[key][0]))
+            self._area[key] = self.areas.area_of(prev.compose(self._between[key][0]))
         self._link_values(key, values, prev, c, [np.zeros(2)] * len(self._receivers))
         self._push(graph, kinds)
         self._freeze_leaving(self.stamps[key])
@@ -461,7 +414,7 @@ class FusionEngine:
                 graph.add(F.random_walk_factor(F.map_offset_key(k - 1), F.map_offset_key(k), [rw, rw], dt))
                 kinds.append("state")
             else:                                    # entering another map area: that area's own offset
-                mean, sig = self._offset_prior(self._area[k])
+                mean, sig = self.areas.prior(self._area[k])
                 graph.add(F.point_prior(F.map_offset_key(k), sig, mean))
                 kinds.append("state_prior")
         return graph, kinds
@@ -481,7 +434,7 @@ class FusionEngine:
         for r, b in enumerate(biases):
             values.insert(F.gps_bias_key(k, r), a * np.asarray(b, float))
         if self._mo:          # linear in the offset: the area's prior mean is as good a point as any
-            values.insert(F.map_offset_key(k), self._offset_prior(self._area[k])[0])
+            values.insert(F.map_offset_key(k), self.areas.prior(self._area[k])[0])
 
     def _state_priors(self, s: int, values: gtsam.Values | None = None) -> tuple[gtsam.NonlinearFactorGraph, list[str]]:
         """Zero-mean priors on the sensor-error states of a segment's first frame (and their values)."""
@@ -491,7 +444,7 @@ class FusionEngine:
             (F.gps_bias_key(s, r), [st["gps_bias_sigma"]] * 2) for r in range(len(self._receivers))]
         means = [np.zeros(2)] * len(keys)
         if self._mo:
-            mean, sig = self._offset_prior(self._area[s])
+            mean, sig = self.areas.prior(self._area[s])
             keys.append((F.map_offset_key(s), sig))
             means.append(mean)
         for (key, sig), mean in zip(keys, means):
@@ -502,24 +455,6 @@ class FusionEngine:
         return graph, kinds
 
     # map offset ----------------------------------------------------------------------------
-    def _area_of(self, T: gtsam.Pose2) -> str:
-        """Map area of a position: ``"i_j"``, the ``map_offset.area_m`` cell (``"all"`` when 0)."""
-        a = float(self.conf["map_offset"]["area_m"])
-        return "all" if a <= 0 else f"{int(np.floor(T.x() / a))}_{int(np.floor(T.y() / a))}"
-
-    def _offset_prior(self, area: str) -> tuple[np.ndarray, np.ndarray]:
-        """(mean [2], sigmas [2]) of an area's offset on entering it."""
-        if area in self._area_prior:
-            return self._area_prior[area]
-        return np.zeros(2), np.full(2, float(self.conf["map_offset"]["prior_sigma_m"]))
-
-    def _unshift(self, z: gtsam.Pose2) -> gtsam.Pose2:
-        """A map-frame fix moved to the world by its area's prior offset (start-up, before any estimate)."""
-        if not self._mo:
-            return z
-        mean = self._offset_prior(self._area_of(z))[0]
-        return gtsam.Pose2(z.x() - mean[0], z.y() - mean[1], z.theta())
-
     def map_offsets(self) -> dict[str, dict]:
         """Current map-offset estimate per area seen: ``{area: {"offset": [2], "cov": [2, 2] or None, "frame": k}}``
         (the newest frame of the area still in the solver, else the one it had when its last frame left)."""
@@ -607,72 +542,23 @@ class FusionEngine:
             return self._decide(False, np.nan, np.nan, "no_frame", "gps", None, stamp)
         v = self._speed[key]
         cov = cov * self.conf["gps"]["cov_scale"] + np.eye(2) * (v * dt) ** 2
-        return self._submit(_Meas("gps", key, stamp, p, cov, extra={"receiver": receiver}))
+        return self._submit(Measurement("gps", key, stamp, p, cov, extra={"receiver": receiver}))
 
     # start-up and kidnapping ---------------------------------------------------------------
-    def _dead_reckoning(self) -> list[gtsam.Pose2]:
-        """Poses of frames seg_start..latest relative to seg_start."""
-        poses = [gtsam.Pose2()]
-        for k in range(self.seg_start + 1, len(self.stamps)):
-            poses.append(poses[-1].compose(self._between[k][0]))
-        return poses
-
     def _try_initialize(self) -> None:
         if not self.stamps or not self._buffer:
             return
-        dr = self._dead_reckoning()
-        found = self._init_from_visual(dr) or self._init_from_gps(dr)
-        if found is None:
-            return
-        T_dr2map, cov_body = found
-        self._start(T_dr2map, cov_body, dr)
-
-    def _init_from_visual(self, dr) -> tuple[gtsam.Pose2, np.ndarray] | None:
-        vis = sorted((m for m in self._buffer if m.kind == "visual"), key=lambda m: (m.key, m.stamp))
-        sc = self.conf["startup"]
-        best = None
-        for c in vis:
-            T = self._unshift(c.z).compose(dr[c.key - self.seg_start].inverse())
-            support = sum(self._agrees(T, o, dr) for o in vis)       # GPS is too coarse to vouch ...
-            gps = [self._agrees(T, o, dr) for o in self._buffer if o.kind == "gps"]
-            vetoed = len(gps) > 0 and sum(gps) < 0.5 * len(gps)     # ... but a majority of fixes can veto
-            if support >= sc["min_visual_support"] and not vetoed and (best is None or support > best[0]):
-                best = (support, T, c)
-        if best is None:
-            return None
-        _, T, c = best
-        cov_c = cov_map_to_body(c.cov, c.z.theta()) * sc["visual_cov_scale"]
-        if self._mo:      # the fix is in the map's frame: the start-up pose is only as known as the map offset
-            cov_c[:2, :2] += np.diag(self._offset_prior(self._area_of(c.z))[1] ** 2)
-        return T, cov_c
-
-    def _agrees(self, T: gtsam.Pose2, o: _Meas, dr) -> bool:
-        pred = T.compose(dr[o.key - self.seg_start])
-        if o.kind == "visual":
-            e, S = F.visual_innovation(pred, np.zeros((3, 3)), self._unshift(o.z), o.cov * 4.0)
-        else:
-            e, S = F.gps_innovation(pred, np.zeros((3, 3)), o.z, o.cov * 4.0)
-        return F.mahalanobis2(e, S) < self._thr[o.kind]
-
-    def _init_from_gps(self, dr) -> tuple[gtsam.Pose2, np.ndarray] | None:
-        gps = [m for m in self._buffer if m.kind == "gps"]
-        sc = self.conf["startup"]
-        if len(gps) < sc["min_fixes"]:
-            return None
-        q = np.array([[dr[m.key - self.seg_start].x(), dr[m.key - self.seg_start].y()] for m in gps])
-        p = np.array([m.z for m in gps])
-        if np.linalg.norm(q.max(0) - q.min(0)) < sc["min_span_m"]:
-            return None
-        theta, t = _procrustes2d(q, p)
-        cov = np.diag([sc["pos_sigma"] ** 2, sc["pos_sigma"] ** 2, sc["yaw_sigma"] ** 2])
-        return gtsam.Pose2(t[0], t[1], theta), cov
+        dr = dead_reckoning(self._between, self.seg_start, len(self.stamps))
+        found = self.initializer.find(self._buffer, dr, self.seg_start)
+        if found is not None:
+            self._start(*found, dr)
 
     def _start(self, T_dr2map: gtsam.Pose2, cov_body: np.ndarray, dr) -> None:
         """Insert the dead-reckoned frames, a start-up prior, then gate the buffered measurements."""
         s = self.seg_start
         if self._mo:
             for k in range(s, len(self.stamps)):
-                self._area[k] = self._area_of(T_dr2map.compose(dr[k - s]))
+                self._area[k] = self.areas.area_of(T_dr2map.compose(dr[k - s]))
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(F.prior_factor(s, T_dr2map, cov_body))
         kinds = ["startup"]
@@ -713,14 +599,10 @@ class FusionEngine:
             self._freeze_next += 1
 
     def _check_kidnap(self) -> None:
-        kc = self.conf["kidnap"]
-        v, g = self._recent["visual"], self._recent["gps"]
-        by_visual = len(v) >= kc["consecutive"] and v[-1].stamp - v[0].stamp >= kc["min_time_s"]
-        by_gps = len(g) >= kc["consecutive_gps"] and g[-1].stamp - g[0].stamp >= kc["min_time_gps_s"]
-        if not (by_visual or by_gps):
+        if not self._streaks.triggered():
             return
         self._counts["reinit"] += 1
-        r = v + g
+        r = self._streaks.measurements()
         r = [m for m in r if all(k in self._between for k in range(m.key + 1, len(self.stamps)))]
         if not r:
             return
@@ -730,7 +612,7 @@ class FusionEngine:
             self._frozen.pop(k, None)
         buffer = list(r)
         self._reset_segment(start)
-        self._buffer = [_Meas(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {**m.extra, "decided": "gate"})
+        self._buffer = [Measurement(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {**m.extra, "decided": "gate"})
                         for m in buffer]
         self._try_initialize()
 
@@ -817,14 +699,13 @@ class FusionEngine:
                  "accepted_later": (m.kind, m.key, m.stamp) in self._accepted_ids} for m in self._rejected]
 
     def to_log(self) -> list[dict]:
+        """The measurement log (docs/CONTRACTS.md "Measurement log"): header first, then every input."""
         if self._log is None:
             raise RuntimeError("measurement log not recorded (conf record=False)")
-        return list(self._log)
+        return self._log.records()
 
     def write_log(self, path: str | Path) -> None:
-        with open(path, "w") as f:
-            for rec in self.to_log():
-                f.write(json.dumps(rec) + "\n")
+        write_log(path, self.to_log())
 
     # batch ---------------------------------------------------------------------------------
     def graph(self, include_startup: bool = False) -> gtsam.NonlinearFactorGraph:
@@ -867,7 +748,7 @@ class FusionEngine:
         graph, starts = gtsam.NonlinearFactorGraph(), []
         for (start, g, kinds), end in zip(segs, ends):
             if start < end:                       # a re-initialisation at a segment's own start empties it
-                graph.push_back(_segment_factors(g, kinds, start, end, self.conf["startup"]["min_fixes"]))
+                graph.push_back(segment_factors(g, kinds, start, end, self.conf["startup"]["min_fixes"]))
                 starts.append(start)
         initial = self._initial_values()
         for k in range(ends[-1], n):              # uninitialised tail: odometry from the last segment
@@ -897,71 +778,20 @@ class FusionEngine:
     def _state_value(self, key: int, k: int) -> np.ndarray:
         """Initial value of a sensor-error / map-offset state of frame k (the area's prior mean for M)."""
         if self._mo and key == F.map_offset_key(k):
-            return self._offset_prior(self._area.get(k, "all"))[0]
+            return self.areas.prior(self._area.get(k, "all"))[0]
         return np.zeros(2)
 
     def _consistent_junctions(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                               junctions: list[int]) -> list[int]:
         """Segment starts whose odometry link agrees with the separately smoothed segments (chi-square gate)."""
-        try:
-            marg = gtsam.Marginals(graph, values)
-        except RuntimeError:
-            marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
-        out = []
-        for k in junctions:
-            delta, Q = self._between[k]
-            x0, x1 = values.atPose2(frame_key(k - 1)), values.atPose2(frame_key(k))
-            A = F.Ad_inv(delta)
-            P_pred = A @ marg.marginalCovariance(frame_key(k - 1)) @ A.T + Q
-            e, S = F.visual_innovation(x0.compose(delta), P_pred, x1,
-                                       cov_body_to_map(marg.marginalCovariance(frame_key(k)), x1.theta()))
-            if F.mahalanobis2(e, S) <= chi2.ppf(self.conf["link_prob"], 3):
-                out.append(k)
-        return out
-
-
-def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100
-                   ) -> gtsam.Values:
-    """LM to tight tolerances (QR fallback when Cholesky finds the system indeterminate)."""
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-14)
-    params.setAbsoluteErrorTol(1e-14)
-    try:
-        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-    except RuntimeError:
-        params.setLinearSolverType("MULTIFRONTAL_QR")
-        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-
-
-def _segment_factors(graph: gtsam.NonlinearFactorGraph, kinds: list[str], start: int, end: int, min_fixes: int
-                     ) -> gtsam.NonlinearFactorGraph:
-    """Factors of one segment on its frames ``start <= k < end`` (a later segment owns the rest); its start-up
-    prior only when no absolute measurement pins it down (a PureACL result or ``min_fixes`` GPS fixes)."""
-    keep = [i for i in range(len(kinds))
-            if all(start <= gtsam.Symbol(key).index() < end for key in graph.at(i).keys())]
-    n_gps = sum(kinds[i] == "gps" for i in keep)
-    absolute = any(kinds[i] == "visual" for i in keep) or n_gps >= min_fixes
-    out = gtsam.NonlinearFactorGraph()
-    for i in keep:
-        if kinds[i] != "startup" or not absolute:
-            out.add(graph.at(i))
-    return out
+        marg, thr = marginals(graph, values), self.gate.threshold["link"]
+        return [k for k in junctions if link_consistent(marg, values, k, *self._between[k], thr)]
 
 
 def _state_keys(eng: FusionEngine, k: int) -> list[int]:
     """Keys of frame k's sensor-error states (odometry error, GPS bias per receiver)."""
     return ([F.odom_state_key(k)] if eng.conf["states"]["odometry"] else []) + [
         F.gps_bias_key(k, r) for r in range(len(eng._receivers))] + ([F.map_offset_key(k)] if eng._mo else [])
-
-
-def _procrustes2d(q: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
-    """Rotation angle and translation with ``p ≈ R q + t`` (least squares, no scale)."""
-    qc, pc = q.mean(0), p.mean(0)
-    a, b = q - qc, p - pc
-    theta = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
-    c, s = np.cos(theta), np.sin(theta)
-    return theta, pc - np.array([[c, -s], [s, c]]) @ qc
 
 
 def _zlist(z) -> list[float]:

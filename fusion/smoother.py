@@ -14,34 +14,18 @@ from pathlib import Path
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
 
-from pureacl.geometry.covariance import cov_body_to_map
 from pureacl.geometry.geodesy import GeoOrigin
 
 from . import factors as F
 from .adapter import frame_key
-from .engine import FusionEngine, batch_optimize
+from .batch import batch_optimize, frame_marginals_map, marginals
+from .engine import FusionEngine
+from .gate import Measurement
+from .log import read_log
 
 __all__ = ["read_log", "replay", "replay_online", "smooth_log", "batch_marginals", "write_cov",
             "write_tum", "write_kitti", "read_tum", "read_kitti"]
-
-
-def read_log(path: str | Path) -> tuple[dict, list[dict]]:
-    """(header, measurement records) of a JSON-lines log."""
-    header, records = None, []
-    with open(path) as f:
-        for line in f:
-            if not line.strip():
-                continue
-            rec = json.loads(line)
-            if rec["type"] == "header":
-                header = rec
-            else:
-                records.append(rec)
-    if header is None:
-        raise ValueError(f"{path}: no header line")
-    return header, records
 
 
 def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
@@ -143,12 +127,7 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
 def batch_marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, keys: list[int]) -> np.ndarray:
     """[K, 3, 3] marginal covariances of frames ``keys`` in map axes (GTSAM's body-frame marginals rotated
     by each frame's yaw, as in docs/PROTOCOL.md)."""
-    try:
-        marg = gtsam.Marginals(graph, values)
-    except RuntimeError:
-        marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
-    return np.array([cov_body_to_map(marg.marginalCovariance(frame_key(k)), values.atPose2(frame_key(k)).theta())
-                     for k in keys]).reshape(-1, 3, 3)
+    return frame_marginals_map(marginals(graph, values), values, keys)
 
 
 def write_cov(path: str | Path, stamps: np.ndarray, covs: np.ndarray) -> None:
@@ -159,40 +138,23 @@ def write_cov(path: str | Path, stamps: np.ndarray, covs: np.ndarray) -> None:
 
 
 def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.NonlinearFactorGraph:
-    """Factors for online-rejected measurements that pass the gate against the smoothed marginals
+    """Factors for online-rejected measurements that pass the engine's gate against the smoothed marginals
     (each measurement once; those a later segment accepted online are already in the graph)."""
-    try:
-        marg = gtsam.Marginals(graph, values)
-    except RuntimeError:
-        marg = gtsam.Marginals(graph, values, gtsam.Marginals.Factorization.QR)
+    marg = marginals(graph, values)
     out, seen = gtsam.NonlinearFactorGraph(), set()
     for r in eng.rejected():
         k, ident = r["key"], (r["kind"], r["key"], r["stamp"])
         if r["accepted_later"] or ident in seen or not values.exists(frame_key(k)):
             continue
         seen.add(ident)
-        x, P = values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k))
-        sub = eng.conf[r["kind"]]
-        cov = np.asarray(r["cov"])
-        if r["kind"] == "visual" and eng._mo:     # the fix against pose + map offset
-            mk = F.map_offset_key(k)
-            z = gtsam.Pose2(*r["z"])
-            e, S = F.visual_innovation(x, P, *F.shift_fix(z, cov, values.atPoint2(mk), marg.marginalCovariance(mk)))
-            factor = F.visual_offset_factor(k, z, cov, sub["kernel"], sub["k"])
-        elif r["kind"] == "visual":
-            z = gtsam.Pose2(*r["z"])
-            e, S = F.visual_innovation(x, P, z, cov)
-            factor = F.visual_factor(k, z, cov, sub["kernel"], sub["k"])
-        elif eng._receivers:                 # biased receiver: innovation against position + bias
-            bk = F.gps_bias_key(k, r["receiver"])
-            z = np.asarray(r["z"]) - values.atPoint2(bk)
-            e, S = F.gps_innovation(x, P, z, cov + marg.marginalCovariance(bk))
-            factor = F.gps_bias_factor(k, r["receiver"], np.asarray(r["z"]), cov, sub["kernel"], sub["k"])
-        else:
-            e, S = F.gps_innovation(x, P, np.asarray(r["z"]), cov)
-            factor = F.gps_factor(k, np.asarray(r["z"]), cov, sub["kernel"], sub["k"])
-        if F.mahalanobis2(e, S) <= chi2.ppf(sub["gate_prob"], len(e)):
-            out.add(factor)
+        z = gtsam.Pose2(*r["z"]) if r["kind"] == "visual" else np.asarray(r["z"])
+        m = Measurement(r["kind"], k, r["stamp"], z, np.asarray(r["cov"]), extra={"receiver": r["receiver"]})
+        sk = eng.gate.state_key(m.kind, k, m.receiver)
+        state = None if sk is None else (values.atPoint2(sk), marg.marginalCovariance(sk))
+        d2 = eng.gate.statistic(m.kind, values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k)),
+                                m.z, m.cov, state)
+        if d2 <= eng.gate.threshold[m.kind]:
+            out.add(eng.gate.factor(m))
     return out
 
 
