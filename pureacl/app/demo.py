@@ -87,7 +87,7 @@ DEFAULT_CONF: dict[str, Any] = {
         "every_n": 1,            # PureACL on every n-th processed frame
         "sat_size": 256,         # satellite patch (px) at the model's training resolution (0.32 m/px)
         "odom_wait_s": 0.25,
-        "fusion": {"mode": "full"},  # overrides of the service's fusion section; a short drive: the whole graph
+        "fusion": open_section(mode="full"),  # fusion.engine.default_conf overrides; a short drive: the whole graph
     },
     "replay": {"rate": 1.0, "encoding": "png", "drain_timeout_s": 60.0},  # rate: x real time (0: no waits)
     "report": {"enabled": True, "zoom_half_m": 20.0},

@@ -90,3 +90,13 @@ def test_demo_refuses_a_training_town(tmp_path):
     with pytest.raises(RuntimeError, match="from a town"):
         check_unseen(sim_conf_of(build_conf(overrides=["sim.origin.lat=49.011", "sim.origin.lon=8.416"])),
                      ckpt, tmp_path)
+
+
+def test_demo_passes_fusion_overrides_through_and_rejects_misspellings():
+    from pureacl.app.demo import build_conf
+    from pureacl.errors import ConfigError
+
+    c = build_conf("demo", overrides=["service.fusion.visual.inlier.min_prob=0.5"])
+    assert c["service"]["fusion"] == {"mode": "full", "visual": {"inlier": {"min_prob": 0.5}}}
+    with pytest.raises(ConfigError, match="service.threadz"):
+        build_conf("demo", overrides=["service.threadz=1"])
