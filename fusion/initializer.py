@@ -44,7 +44,7 @@ class Initializer:
         conf: the engine's ``startup`` section.
         gate: for the agreement test (its thresholds, zero prediction covariance, fix covariances x 4).
         areas: the map areas (a PureACL fix is in the map's frame: moved to the world by its area's prior
-            offset).
+            offset, and the start-up pose is only as well known as that offset).
     """
 
     def __init__(self, conf: dict, gate: Gate, areas: MapAreas):
@@ -71,7 +71,10 @@ class Initializer:
         if best is None:
             return None
         _, T, c = best
-        return T, cov_map_to_body(c.cov, c.z.theta()) * self.conf["visual_cov_scale"]
+        cov = cov_map_to_body(c.cov, c.z.theta()) * self.conf["visual_cov_scale"]
+        if self.areas.enabled:     # the fix is in the map's frame: the start-up pose is only as known as the offset
+            cov[:2, :2] += np.diag(self.areas.prior(self.areas.area_of(c.z))[1] ** 2)
+        return T, cov
 
     def _agrees(self, T: gtsam.Pose2, o: Measurement, dr, start) -> bool:
         pred = T.compose(dr[o.key - start])

@@ -169,3 +169,13 @@ def test_link_consistent_separates_a_jump():
         v.insert(frame_key(0), gtsam.Pose2())
         v.insert(frame_key(1), gtsam.Pose2(1.0 + jump, 0.0, 0.0))
         assert link_consistent(marginals(g, v), v, 1, delta, Q, thr) == ok
+
+
+def test_initializer_with_the_map_offset_state_widens_the_start_up_covariance():
+    conf = _conf(map_offset={"enabled": True, "prior_sigma_m": 1.0})
+    dr = dead_reckoning(_straight(5), 0, 5)
+    cov = np.diag([0.25, 0.25, 0.01])
+    vis = [Measurement("visual", k, float(k), gtsam.Pose2(10.0 + 2.0 * k, 0.0, 0.0), cov) for k in (1, 3)]
+    plain = Initializer(conf["startup"], Gate(conf, False, False), MapAreas(_conf()["map_offset"])).find(vis, dr, 0)
+    wide = Initializer(conf["startup"], Gate(conf, True, False), MapAreas(conf["map_offset"])).find(vis, dr, 0)
+    assert np.allclose(wide[1][:2, :2] - plain[1][:2, :2], np.eye(2))   # + the offset prior's 1 m²
