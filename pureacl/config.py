@@ -67,8 +67,25 @@ def merge_strict(base: Mapping[str, Any], update: Mapping[str, Any], path: str =
         elif isinstance(out[k], Mapping) and isinstance(v, Mapping):
             out[k] = merge_strict(out[k], v, where + ".")
         else:
+            _check_type(out[k], v, where)
             out[k] = copy.deepcopy(v)
     return out
+
+
+def _check_type(default: Any, value: Any, where: str) -> None:
+    """The value's kind must match the default's: a section stays a section, a flag a bool, a number a number
+    (an int where a float is expected is fine); None (null) is always allowed, lists and strings are not
+    checked further."""
+    if value is None or default is None:
+        return
+    if isinstance(default, Mapping):
+        raise ConfigError(f"config key {where!r} is a section; got {type(value).__name__} {value!r}")
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"config key {where!r} expects true or false; got {value!r}")
+    elif isinstance(default, (int, float)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"config key {where!r} expects a number; got {type(value).__name__} {value!r}")
 
 
 def parse_overrides(items: Sequence[str]) -> dict:

@@ -47,3 +47,17 @@ def test_cli_info_and_unknown(capsys):
     assert main(["info", "--json"]) == 0
     assert '"torch"' in capsys.readouterr().out
     assert main(["nosuchcommand"]) == 2
+
+
+def test_merge_strict_checks_the_kind_of_each_value():
+    from pureacl.config import merge_strict
+    from pureacl.errors import ConfigError
+
+    base = {"lag_s": 10.0, "iters": 20, "gate": True, "name": "x", "sub": {"a": 1}, "auto": None, "ls": [1, 2]}
+    ok = merge_strict(base, {"lag_s": 5, "iters": 30, "gate": False, "auto": 3, "ls": 0.5, "sub": {"a": 2}})
+    assert ok["lag_s"] == 5 and ok["gate"] is False and ok["sub"] == {"a": 2}
+    assert merge_strict(base, {"lag_s": None})["lag_s"] is None          # null is always allowed
+    for bad, where in (({"lag_s": "ten"}, "lag_s"), ({"gate": 1}, "gate"), ({"iters": True}, "iters"),
+                       ({"sub": 3}, "sub")):
+        with pytest.raises(ConfigError, match=where):
+            merge_strict(base, bad)
