@@ -30,7 +30,6 @@ import os
 import threading
 import urllib.error
 import urllib.request
-from collections import OrderedDict
 from pathlib import Path
 from typing import Protocol
 
@@ -296,7 +295,6 @@ class UrlTileSource(_CoarseGridPatches, TileSource):
         self.cache_dir = Path(cache_dir) if cache_dir else _default_cache_dir(template)
         self.cache_dir.mkdir(parents=True, exist_ok=True)
         self._db = None
-        self._cache: OrderedDict[tuple[int, int], np.ndarray | None] = OrderedDict()
         self.fetched = 0  # tiles fetched over the network (diagnostics, tests)
         self._disk_bytes = sum(f.stat().st_size for f in self.cache_dir.rglob("*.tile"))
 
