@@ -11,7 +11,7 @@ __all__ = ["FusionEngine", "GateResult", "default_conf"]
 
 def __getattr__(name: str):
     if name in __all__:
-        from . import engine  # gtsam and scipy: only when an engine name is asked for
+        from . import engine  # gtsam: only when an engine name is asked for
 
         return getattr(engine, name)
     raise AttributeError(f"module 'fusion' has no attribute {name!r}")

@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
-from scipy.stats import chi2
 
 from . import factors as F
+from .stats import chi2_ppf
 
 __all__ = ["GateResult", "Measurement", "Gate"]
 
@@ -60,9 +60,9 @@ class Gate:
 
     def __init__(self, conf: dict, map_offset: bool, gps_bias: bool):
         self.conf, self.map_offset, self.gps_bias = conf, bool(map_offset), bool(gps_bias)
-        self.threshold = {"visual": float(chi2.ppf(conf["visual"]["gate_prob"], 3)),
-                          "gps": float(chi2.ppf(conf["gps"]["gate_prob"], 2)),
-                          "link": float(chi2.ppf(conf["link_prob"], 3))}   # offline: odometry between segments
+        self.threshold = {"visual": chi2_ppf(conf["visual"]["gate_prob"], 3),
+                          "gps": chi2_ppf(conf["gps"]["gate_prob"], 2),
+                          "link": chi2_ppf(conf["link_prob"], 3)}   # offline: odometry between segments
 
     def state_key(self, kind: str, key: int, receiver: int = 0) -> int | None:
         """Key of the extra state a measurement of frame ``key`` sees (map offset, GPS bias), or None."""

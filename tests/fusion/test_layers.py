@@ -19,6 +19,8 @@ def _loaded(stmt: str, mods=("torch", "scipy", "gtsam")) -> set[str]:
 
 def test_fusion_imports_no_torch():
     assert "torch" not in _loaded("import fusion, fusion.engine, fusion.smoother, fusion.drift")
+    # what `pureacl smooth LOG` loads: gtsam only (the gates' chi-square quantiles need no scipy)
+    assert _loaded("import fusion.engine, fusion.smoother") == {"gtsam"}
 
 
 def test_covariance_helper_and_geo_origin_import_no_torch():

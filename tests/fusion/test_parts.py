@@ -179,3 +179,14 @@ def test_initializer_with_the_map_offset_state_widens_the_start_up_covariance():
     plain = Initializer(conf["startup"], Gate(conf, False, False), MapAreas(_conf()["map_offset"])).find(vis, dr, 0)
     wide = Initializer(conf["startup"], Gate(conf, True, False), MapAreas(conf["map_offset"])).find(vis, dr, 0)
     assert np.allclose(wide[1][:2, :2] - plain[1][:2, :2], np.eye(2))   # + the offset prior's 1 m²
+
+
+def test_chi2_quantiles_match_scipy():
+    from fusion.stats import chi2_cdf, chi2_ppf
+
+    for dof in range(1, 13):
+        for p in (0.01, 0.5, 0.9, 0.999, 0.9999, 0.99999):
+            assert chi2_ppf(p, dof) == pytest.approx(chi2.ppf(p, dof), rel=1e-13)
+        assert chi2_cdf(chi2.ppf(0.7, dof), dof) == pytest.approx(0.7, rel=1e-12)
+    with pytest.raises(ValueError):
+        chi2_ppf(1.0, 3)
