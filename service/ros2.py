@@ -8,7 +8,7 @@ and byte buffers are LEB128-length-prefixed, integers little-endian (:class:`Att
 
 Covariances: ROS ``PoseWithCovarianceStamped`` holds a 6x6 covariance of (x, y, z, rot_x,
 rot_y, rot_z) in the **world** (header) frame, while GTSAM's ``Pose2`` marginals are in the
-**body** tangent frame; :func:`cov_body_to_world` converts. Fusion outputs are already in
+**body** tangent frame; :mod:`pureacl.geometry.covariance` converts. Fusion outputs are already in
 map axes (``docs/CONTRACTS.md``), so the service publishes them unchanged.
 """
 
@@ -163,22 +163,6 @@ def _header(stamp: float, frame_id: str):
 
 def _stamp(header) -> float:
     return header.stamp.sec + header.stamp.nanosec * 1e-9
-
-
-def cov_body_to_world(yaw: float, cov_body: np.ndarray) -> np.ndarray:
-    """[3, 3] Pose2 covariance in GTSAM's body tangent frame -> world axes (x, y, yaw).
-
-    GTSAM retracts ``T * Exp(xi)`` with xi = (dx_body, dy_body, dyaw), so to first order the
-    world perturbation is ``J xi`` with ``J = blockdiag(R(yaw), 1)``.
-    """
-    c, s = math.cos(yaw), math.sin(yaw)
-    J = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return J @ np.asarray(cov_body, float) @ J.T
-
-
-def cov_world_to_body(yaw: float, cov_world: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`cov_body_to_world`."""
-    return cov_body_to_world(-yaw, cov_world)
 
 
 def _planar_to_6x6(cov3: np.ndarray) -> np.ndarray:

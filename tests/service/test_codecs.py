@@ -11,7 +11,7 @@ import zenoh.ext as zext
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from fusion.adapter import cov_body_to_map
+from pureacl.geometry.covariance import cov_body_to_map, cov_map_to_body
 from service import protocol as P
 from service import ros2
 from service.buffers import CameraSetAssembler, Frame, Ring
@@ -247,12 +247,11 @@ def test_ros_round_trips():
     assert (s, frame, x, y) == (4.0, "map", 1.0, -2.0) and math.isclose(yaw, -2.0) and np.allclose(c3, cw)
 
 
-def test_covariance_body_to_world_matches_fusion_adapter_and_sampling():
+def test_covariance_body_to_map_matches_sampling():
     yaw = 0.7
     cov_body = np.array([[0.04, 0.01, 0.002], [0.01, 0.25, 0.003], [0.002, 0.003, 0.001]])
-    cw = ros2.cov_body_to_world(yaw, cov_body)
-    assert np.allclose(cw, cov_body_to_map(cov_body, yaw))
-    assert np.allclose(ros2.cov_world_to_body(yaw, cw), cov_body)
+    cw = cov_body_to_map(cov_body, yaw)
+    assert np.allclose(cov_map_to_body(cw, yaw), cov_body)
     # Monte Carlo: perturb on the right (body frame), measure the spread in world axes
     rng = np.random.default_rng(0)
     xi = rng.multivariate_normal(np.zeros(3), cov_body * 1e-4, 100_000)
