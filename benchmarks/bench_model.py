@@ -32,8 +32,8 @@ from pureacl.geometry import (
 )
 from pureacl.model import PureACL, lm_fast, localize
 from pureacl.model.backbone import num_parameters
+from pureacl.model.camera_fusion import fuse_levels
 from pureacl.model.embedding import pixel_grid
-from pureacl.model.fusion import fuse_levels
 from pureacl.model.keypoints import sample_maps
 from pureacl.model.optimizer import LevelProblem, make_sat_level, optimize_level
 
