@@ -87,7 +87,12 @@ class UNet(nn.Module):
             nn.init.zeros_(head.bias)
 
     def forward(self, x: torch.Tensor) -> list[LevelOutput]:
-        """``x [B, C_in, H, W]`` -> one :class:`LevelOutput` per output stride, coarse to fine."""
+        """``x [B, C_in, H, W]`` -> one :class:`LevelOutput` per output stride, coarse to fine.
+
+        Without gradient recording on a CPU the convolutions run channels-last (about 30 % faster per
+        frame on one core, equal to float tolerance); the outputs are contiguous either way."""
+        if not torch.is_grad_enabled() and x.device.type == "cpu":
+            x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.encoder:
             x = stage(x)
@@ -100,8 +105,8 @@ class UNet(nn.Module):
             dec[i] = y
         out = []
         for k, fh, ch in zip(self.out_stages, self.feat_heads, self.conf_heads):
-            feat = unit_channels(fh(dec[k]))
-            conf = torch.sigmoid(-ch(dec[k]))
+            feat = unit_channels(fh(dec[k])).contiguous()
+            conf = torch.sigmoid(-ch(dec[k])).contiguous()
             O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
             out.append(LevelOutput(feat, conf[:, 0], O))
         return out

@@ -272,3 +272,19 @@ def test_unit_channels_equals_f_normalize_values_and_gradients():
     g1, = torch.autograd.grad((unit_channels(x) * w).sum(), x)
     g2, = torch.autograd.grad((F.normalize(x, dim=1) * w).sum(), x)
     assert torch.allclose(g1, g2, atol=1e-10)
+
+
+def test_unet_inference_channels_last_equals_the_training_layout():
+    from pureacl.model.backbone import UNet
+
+    torch.manual_seed(0)
+    net = UNet(6, [8, 16, 16, 16], 2, [8, 4, 2], [8, 8, 8], 2, "group").eval()
+    x = torch.randn(1, 6, 64, 96)
+    with torch.enable_grad():
+        ref = net(x)                      # gradient recording on: the contiguous (training) layout
+    with torch.no_grad():
+        fast = net(x)                     # inference: channels-last convolutions
+    for a, b in zip(ref, fast):
+        assert b.feat.is_contiguous() and b.V.shape == a.V.shape
+        assert torch.allclose(a.feat, b.feat, atol=1e-5) and torch.allclose(a.V, b.V, atol=1e-5)
+        assert torch.allclose(a.O, b.O, atol=1e-5)
