@@ -19,10 +19,10 @@ import zenoh
 
 from pureacl.app.doubles import localizer_factory
 from pureacl.paths import data_dir
-from service.config import load_service_config
 from service.echo import query_json
 from service.replay import replay_drive
 from service.server import Service
+from service.settings import load_service_config
 from service.zconf import client_conf, free_port, make_zenoh_config
 
 

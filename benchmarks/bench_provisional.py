@@ -17,9 +17,9 @@ from scipy.stats import chi2
 
 from pureacl.app.doubles import localizer_factory
 from pureacl.paths import data_dir
-from service.config import load_service_config
 from service.drive_events import ground_truth
 from service.offline import process_drive
+from service.settings import load_service_config
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -22,12 +22,12 @@ import numpy as np
 
 from benchmarks.docs import replace_section
 from pureacl.app.doubles import localizer_factory, write_test_drive
-from service.config import load_service_config
 from service.drive_events import events
 from service.factories import build_processor
 from service.journal import Journal
 from service.offline import camera_images, feed_sensor
 from service.protocol import Limits
+from service.settings import load_service_config
 from service.vehicles import load_vehicle_setup
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"

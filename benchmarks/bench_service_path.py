@@ -35,12 +35,12 @@ import zenoh
 from benchmarks.docs import replace_section
 from fusion.drive import find_drive
 from pureacl.paths import data_dir
-from service.config import load_service_config
 from service.drive_events import events
 from service.echo import PoseCollector, query_json
 from service.offline import camera_images
 from service.protocol import Limits
 from service.replay import replay_drive
+from service.settings import load_service_config
 from service.zconf import client_conf, free_port, make_zenoh_config
 
 HEADING = "## Service path (`benchmarks/bench_service_path.py`)"

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from benchmarks.docs import replace_section
-from pureacl.sim.config import DEFAULT_CONF
+from pureacl.sim.defaults import DEFAULT_CONF
 from pureacl.sim.generate import TownAssets, drive_motion, plan_drives
 from pureacl.sim.raycast import GroundRenderer
 from pureacl.sim.rigs import make_rig

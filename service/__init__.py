@@ -2,7 +2,7 @@
 
 Importable entry points (the CLIs ``pureacl serve|replay|echo`` are thin shims over them):
 
-- :func:`service.config.load_service_config` (path, overrides, update) -> conf
+- :func:`service.settings.load_service_config` (path, overrides, update) -> conf
 - :func:`service.server.run_service` (conf, stop_event, ready_event=None, localizer_factory=None,
   engine_factory=None) -> final status; :class:`service.server.Service` (context manager)
 - :func:`service.replay.replay_drive` (dataset, drive=None, rate=1.0, session_conf=None, ...) -> ReplayStats

@@ -16,9 +16,9 @@ import threading
 
 from pureacl.errors import ConfigError
 
-from .config import DEFAULT_CONFIG_PATH, load_service_config
 from .factories import LocalizerFactory
 from .server import run_service
+from .settings import DEFAULT_CONFIG_PATH, load_service_config
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

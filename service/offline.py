@@ -11,13 +11,13 @@ import numpy as np
 
 from fusion.drive import find_drive
 
-from .config import load_service_config
 from .core import Output, VehicleProcessor
 from .drive_events import events
 from .factories import EngineFactory, LocalizerFactory, build_processor
 from .journal import Journal
 from .protocol import GpsMsg, Limits, OdomMsg, ServiceError, decode_image
 from .replay import image_payload
+from .settings import load_service_config
 from .vehicles import load_vehicle_setup
 
 

@@ -1,4 +1,4 @@
-# Default configuration of `pureacl serve` (every key: service/config.py, protocol: docs/PROTOCOL.md).
+# Default configuration of `pureacl serve` (every key: service/settings.py, protocol: docs/PROTOCOL.md).
 zenoh:
   mode: peer                 # peer | client | router
   connect: []                # e.g. [tcp/zenoh-router:7447]

@@ -52,9 +52,8 @@ from pureacl.geometry import Pose2, pose_errors
 from pureacl.model import FrameLocalizer, plot_confidence, rig_for
 from pureacl.model.api import read_checkpoint, training_data
 from pureacl.paths import data_dir, weights_dir
-from pureacl.sim.config import DEFAULT_CONF as SIM_DEFAULT
+from pureacl.sim.defaults import DEFAULT_CONF as SIM_DEFAULT
 from pureacl.sim.generate import generate, town_origin, town_seed
-from service.config import load_service_config
 from service.drive_events import events
 from service.echo import PoseCollector, query_json
 from service.journal import Journal
@@ -62,6 +61,7 @@ from service.localizer import patch_geometry
 from service.protocol import Keys
 from service.replay import ReplayStats, replay_drive
 from service.server import Service
+from service.settings import load_service_config
 from service.vehicles import load_vehicle_setup
 from service.zconf import client_conf, free_port, make_zenoh_config
 

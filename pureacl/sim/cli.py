@@ -6,7 +6,7 @@ import argparse
 import time
 
 from ..config import load_config
-from .config import DEFAULT_CONF
+from .defaults import DEFAULT_CONF
 
 
 def configure(parser: argparse.ArgumentParser) -> None:

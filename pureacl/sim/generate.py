@@ -23,7 +23,7 @@ from ..data.kitti import KittiLayoutWriter, write_split
 from ..data.tiles import write_xyz_tiles
 from ..geometry import GeoOrigin, OrthoCamera, mercator_mpp
 from . import seasons as S
-from .drive import Trajectory, gps_errors, odometry, route_polyline, speed_profile
+from .motion import Trajectory, gps_errors, odometry, route_polyline, speed_profile
 from .raycast import GroundRenderer
 from .render import Scene, degrade_satellite, jpeg, satellite_top
 from .rigs import Rig, make_rig

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import primitives as P
-from .drive import Trajectory, route_polyline, speed_profile
+from .motion import Trajectory, route_polyline, speed_profile
 from .roads import arclength
 from .town import CAR_COLOURS, Town
 

@@ -10,7 +10,7 @@ import pytest
 from pureacl.config import merge_strict
 from pureacl.data.kitti import KittiCrossView
 from pureacl.data.tiles import TileSource
-from pureacl.sim.config import DEFAULT_CONF
+from pureacl.sim.defaults import DEFAULT_CONF
 from pureacl.sim.generate import generate
 
 TINY = {

@@ -14,7 +14,7 @@ from pureacl.app.model_visual import model_visual
 from pureacl.config import merge_strict
 from pureacl.data.tiles import MapCoverageError, TileSource
 from pureacl.model import native_patch
-from pureacl.sim.config import DEFAULT_CONF
+from pureacl.sim.defaults import DEFAULT_CONF
 from pureacl.sim.generate import generate
 
 FRAMES = 6

@@ -9,9 +9,9 @@ import pytest
 import zenoh
 
 from pureacl.app.doubles import localizer_factory, write_test_drive
-from service.config import load_service_config
 from service.protocol import decode_json
 from service.server import Service
+from service.settings import load_service_config
 from service.zconf import client_conf, free_port, make_zenoh_config
 
 

@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from pureacl.errors import ConfigError
-from service.config import DEFAULT_CONFIG_PATH, default_service_conf, load_service_config
 from service.factories import default_localizer_factory
+from service.settings import DEFAULT_CONFIG_PATH, default_service_conf, load_service_config
 
 SERVICE = Path(__file__).resolve().parents[2] / "service"
 
@@ -65,7 +65,7 @@ def test_ros_topics_are_typed():
 
 
 def test_importing_the_config_needs_no_gtsam():
-    code = "import sys, service.config; assert 'gtsam' not in sys.modules and 'torch' not in sys.modules"
+    code = "import sys, service.settings; assert 'gtsam' not in sys.modules and 'torch' not in sys.modules"
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
 
 

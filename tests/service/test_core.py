@@ -6,12 +6,12 @@ import numpy as np
 
 from fusion.engine import FusionEngine
 from pureacl.app.doubles import OracleLocalizer
-from service.config import load_service_config
 from service.core import VehicleProcessor
 from service.drive_events import events
 from service.journal import Journal
 from service.offline import feed_sensor
 from service.protocol import ServiceError
+from service.settings import load_service_config
 from service.vehicles import load_vehicle_setup
 
 

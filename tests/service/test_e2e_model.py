@@ -26,7 +26,7 @@ def _sim_drive(tmp_path_factory) -> Path:
         if done:
             return done[0]
     from pureacl.config import merge_strict
-    from pureacl.sim.config import DEFAULT_CONF
+    from pureacl.sim.defaults import DEFAULT_CONF
     from pureacl.sim.generate import generate
 
     conf = merge_strict(DEFAULT_CONF, {"splits": {"train_towns": 1, "test_towns": 0, "drives_per_town": 1,

@@ -221,7 +221,7 @@ def test_nonfinite_pureacl_result_is_rejected_and_the_set_still_fused(endpoint, 
 
 
 def _offline_conf(drive):
-    from service.config import load_service_config
+    from service.settings import load_service_config
 
     return load_service_config(update={"vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
                                        "localizer": {"kind": "oracle"}, "journal": {"path": ":memory:"}})

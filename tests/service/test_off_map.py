@@ -10,7 +10,6 @@ import numpy as np
 
 from pureacl.app.doubles import OracleLocalizer
 from service import protocol as P
-from service.config import load_service_config
 from service.core import VehicleProcessor
 from service.drive_events import events, ground_truth
 from service.echo import PoseCollector, query_json
@@ -18,6 +17,7 @@ from service.journal import Journal
 from service.offline import feed_sensor
 from service.protocol import ServiceError
 from service.replay import replay_drive
+from service.settings import load_service_config
 from service.vehicles import load_vehicle_setup
 
 KEYS = P.Keys("pureacl/v1", "car1")

@@ -15,8 +15,8 @@ from pureacl.geometry import camera_extrinsics
 from pureacl.paths import kitti_sample_dir, orthophoto_dir
 from service import protocol as P
 from service.cli_serve import one_vehicle
-from service.config import load_service_config
 from service.echo import PoseCollector, query_json
+from service.settings import load_service_config
 from service.vehicles import load_vehicle_setup
 from service.zconf import client_conf
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from pureacl.model import PureACL, save_checkpoint
-from service.config import load_service_config
 from service.localizer import patch_geometry
+from service.settings import load_service_config
 
 SMALL = {"backbone": {"encoder_channels": [8, 8, 16, 16]}}
 

@@ -13,10 +13,10 @@ import yaml
 import zenoh
 
 from pureacl.app.doubles import localizer_factory
-from service.config import load_service_config
 from service.echo import PoseCollector, query_json
 from service.offline import process_drive
 from service.replay import replay_drive
+from service.settings import load_service_config
 from service.zconf import client_conf
 
 ALIVE = "pureacl/v1/car1/alive"

@@ -5,7 +5,7 @@ import copy
 import pytest
 
 from pureacl.config import merge_strict
-from pureacl.sim.config import DEFAULT_CONF
+from pureacl.sim.defaults import DEFAULT_CONF
 
 SMALL = {
     "town": {"size_m": 160.0, "roads": {"grid": 3, "margin_m": 30.0}, "objects": {"building_tries": 200,

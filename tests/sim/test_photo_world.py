@@ -15,7 +15,7 @@ from rasterio.transform import from_origin
 from pureacl.config import load_config, merge_strict
 from pureacl.paths import orthophoto_dir
 from pureacl.sim import primitives as P
-from pureacl.sim.config import DEFAULT_CONF
+from pureacl.sim.defaults import DEFAULT_CONF
 from pureacl.sim.generate import make_assets, make_renderer, plan_drives, resolve_rig, write_mask
 from pureacl.sim.photo import PLACES, PlaceSpec, photo_origin, place_origin, place_path, read_photo
 from pureacl.sim.photo_world import (

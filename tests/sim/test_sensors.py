@@ -2,8 +2,8 @@
 
 import numpy as np
 
-from pureacl.sim.config import DEFAULT_CONF
-from pureacl.sim.drive import gauss_markov, gps_errors, odometry, route_polyline, speed_profile
+from pureacl.sim.defaults import DEFAULT_CONF
+from pureacl.sim.motion import gauss_markov, gps_errors, odometry, route_polyline, speed_profile
 
 
 def test_gps_error_statistics():
