@@ -21,6 +21,9 @@ service:
   odom_wait_s: 0.25
   fusion:                   # overrides of the service's fusion section (fusion.engine.default_conf keys)
     mode: full              # a 90-s drive: the whole graph in iSAM2 (fixed_lag is for hours-long drives)
+    map_offset:             # the town map's misregistration as a state, with the simulator's own error model:
+      enabled: true         # a constant shift per town of sigma 0.3 m per axis (sim misregistration_m), as
+      prior_sigma_m: 0.3    # GPS's cov describes its receiver (docs/RESULTS.md "Map misregistration as a state")
 replay:
   rate: 1.0                 # times real time (0: as fast as possible); the service drops frames it cannot keep up with
   encoding: png             # send the simulator's PNG files as they are

@@ -97,6 +97,8 @@ def test_demo_passes_fusion_overrides_through_and_rejects_misspellings():
     from pureacl.errors import ConfigError
 
     c = build_conf("demo", overrides=["service.fusion.visual.inlier.min_prob=0.5"])
-    assert c["service"]["fusion"] == {"mode": "full", "visual": {"inlier": {"min_prob": 0.5}}}
+    f = c["service"]["fusion"]
+    assert f["mode"] == "full" and f["visual"] == {"inlier": {"min_prob": 0.5}}
+    assert f["map_offset"] == {"enabled": True, "prior_sigma_m": 0.3}     # the shipped demo.yaml's
     with pytest.raises(ConfigError, match="service.threadz"):
         build_conf("demo", overrides=["service.threadz=1"])
