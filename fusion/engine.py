@@ -136,7 +136,6 @@ class FusionEngine:
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.areas = MapAreas(self.conf["map_offset"])
-        self._mo = self.areas.enabled
         self._area: dict[int, str] = {}            # map area of each frame (map_offset)
         self._offset_left: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}   # areas whose frames left
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
@@ -151,6 +150,11 @@ class FusionEngine:
         self._reset_segment(0)
 
     # segments ------------------------------------------------------------------------------
+    @property
+    def _mo(self) -> bool:
+        """Whether the map-offset state is on (``map_offset.enabled``)."""
+        return self.areas.enabled
+
     def _reset_segment(self, start: int) -> None:
         if self._keeps_graph() and getattr(self, "initialized", False):
             self._closed.append((self.seg_start, self._graph, self._graph_kinds))   # for whole-log smoothing
