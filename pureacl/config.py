@@ -3,12 +3,24 @@
 A misspelt key raises :class:`~pureacl.errors.ConfigError` with its dotted path instead of being silently
 ignored. Every section lists its keys; an empty dict is a section without keys. A section whose keys belong
 to someone else (the overrides of another ``default_conf``, validated where they are used) is declared with
-:func:`open_section`; a ``None`` default takes any value.
+:func:`open_section`.
+
+The library's configs are **structured**: a dataclass per section declares every key with its type and
+default (``Literal`` for modes, ``X | None`` where null is allowed), :func:`structured` turns it into the
+default :class:`Section`, and :func:`merge_strict` checks every value against the declared type, naming the
+key's dotted path. A section stays a ``dict`` to read, so checkpoints and results hold plain dicts;
+:func:`typed` gives the dataclass instance where attribute access reads better. In a plain-dict default
+(no schema) a value's kind must match the default's, and a ``None`` default takes any value.
 """
 
 from __future__ import annotations
 
+import collections.abc
 import copy
+import dataclasses
+import functools
+import types
+import typing
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -18,7 +30,8 @@ import yaml
 from .errors import ConfigError
 from .paths import CONFIG_DIR
 
-__all__ = ["ConfigError", "OpenSection", "open_section", "merge_strict", "parse_overrides", "load_config",
+__all__ = ["ConfigError", "OpenSection", "open_section", "Section", "structured", "typed", "schema_dict",
+           "merge_strict", "parse_overrides", "load_config",
            "resolve_config_path", "dump_config"]
 
 
@@ -57,7 +70,11 @@ def merge_strict(base: Mapping[str, Any], update: Mapping[str, Any], path: str =
     A dict in ``base`` is merged key by key, an empty one included (it has no keys); an
     :class:`OpenSection` takes any sub-keys; any other value (``None`` too) is replaced.
     """
-    out = copy.deepcopy(dict(base))
+    if not isinstance(update, Mapping):
+        raise ConfigError(f"config {'section ' + repr(path[:-1]) if path else 'root'} must be a mapping; "
+                          f"got {type(update).__name__} {update!r}")
+    out = copy.deepcopy(base) if isinstance(base, Section) else copy.deepcopy(dict(base))
+    hints = _hints(base.schema) if isinstance(base, Section) else None
     for k, v in update.items():
         where = f"{path}{k}"
         if k not in out:
@@ -66,6 +83,11 @@ def merge_strict(base: Mapping[str, Any], update: Mapping[str, Any], path: str =
             out[k] = OpenSection(_merge_open(out[k], v))
         elif isinstance(out[k], Mapping) and isinstance(v, Mapping):
             out[k] = merge_strict(out[k], v, where + ".")
+        elif hints is not None:
+            if isinstance(out[k], Mapping):
+                raise ConfigError(f"config key {where!r} is a section; got {type(v).__name__} {v!r}")
+            _check_hint(hints[k], v, where)
+            out[k] = copy.deepcopy(v)
         else:
             _check_type(out[k], v, where)
             out[k] = copy.deepcopy(v)
@@ -134,3 +156,127 @@ def _plain(value: Any) -> Any:
     if isinstance(value, Mapping):
         return {k: _plain(v) for k, v in value.items()}
     return [_plain(v) for v in value] if isinstance(value, list | tuple) else value
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Structured configs: a dataclass declares every key of a section with its type and default.
+
+
+class Section(dict):
+    """A config section declared by a dataclass ``schema``: its keys are the schema's fields, and every
+    value merged into it is checked against the field's type (``Literal`` choices, ``X | None``,
+    ``list[float]``, nested sections...). It is a plain ``dict`` to read (``conf["optimizer"]["damping"]``),
+    to compare and to serialise; copies keep the schema; pickled (checkpoints) it is a plain dict.
+
+    Build one with :func:`structured`; :func:`merge_strict` uses the schema.
+    """
+
+    __slots__ = ("schema",)
+
+    def __init__(self, data: Mapping[str, Any], schema: type):
+        super().__init__(data)
+        self.schema = schema
+
+    def __copy__(self) -> Section:
+        return Section(self, self.schema)
+
+    def __deepcopy__(self, memo: dict) -> Section:
+        return Section({k: copy.deepcopy(v, memo) for k, v in self.items()}, self.schema)
+
+    def __reduce__(self):
+        return dict, (dict(self),)
+
+
+@functools.cache
+def _hints(schema: type) -> dict[str, Any]:
+    if not dataclasses.is_dataclass(schema):
+        raise TypeError(f"{schema!r} is not a dataclass")
+    return typing.get_type_hints(schema)
+
+
+def structured(schema: type, **overrides: Any) -> Section:
+    """The default section of a dataclass ``schema`` (an instance's values; nested dataclass fields become
+    nested sections, ``dict[str, Any]`` fields open sections), with ``overrides`` merged strictly."""
+    inst = schema()
+    hints = _hints(schema)
+    data: dict[str, Any] = {}
+    for f in dataclasses.fields(schema):
+        value = getattr(inst, f.name)
+        if dataclasses.is_dataclass(value):
+            data[f.name] = structured(type(value))
+        elif _is_open(hints[f.name]):
+            data[f.name] = OpenSection(value)
+        else:
+            data[f.name] = value
+    out = Section(data, schema)
+    return merge_strict(out, overrides) if overrides else out
+
+
+def typed(conf: Mapping[str, Any], schema: type) -> Any:
+    """``conf`` (a merged section of ``schema``) as an instance of the dataclass, nested sections included:
+    attribute access with the declared types (``typed(conf, EngineConf).gps.gate_prob``)."""
+    checked = merge_strict(structured(schema), conf)
+    hints = _hints(schema)
+    kwargs = {}
+    for f in dataclasses.fields(schema):
+        v = checked[f.name]
+        kwargs[f.name] = typed(v, hints[f.name]) if isinstance(v, Section) else v
+    return schema(**kwargs)
+
+
+def schema_dict(conf: Mapping[str, Any]) -> dict:
+    """The declared keys and types of a structured section, nested: ``{"mode": "Literal['dual', 'single']"}``
+    (for docs and ``--help``)."""
+    if not isinstance(conf, Section):
+        return {}
+    hints = _hints(conf.schema)
+    return {k: schema_dict(v) if isinstance(v, Section) else _type_name(hints[k]) for k, v in conf.items()}
+
+
+def _is_open(hint: Any) -> bool:
+    origin = typing.get_origin(hint)
+    return origin in (dict, Mapping, collections.abc.Mapping) and typing.get_args(hint)[1:] == (Any,)
+
+
+def _type_name(hint: Any) -> str:
+    if typing.get_origin(hint) is None and isinstance(hint, type):
+        return hint.__name__
+    return str(hint).replace("typing.", "")
+
+
+def _check_hint(hint: Any, value: Any, where: str) -> None:
+    """Raise :class:`ConfigError` naming ``where`` unless ``value`` is of the declared type ``hint``."""
+    if not _matches(hint, value):
+        raise ConfigError(f"config key {where!r} expects {_type_name(hint)}; got {type(value).__name__} "
+                          f"{value!r}")
+
+
+def _matches(hint: Any, value: Any) -> bool:
+    if hint is Any:
+        return True
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Literal:
+        return any(value == a and type(value) is type(a) for a in args)
+    if origin in (typing.Union, types.UnionType):
+        return any(_matches(a, value) for a in args)
+    if hint is type(None):
+        return value is None
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin in (list, tuple, collections.abc.Sequence):
+        if not isinstance(value, (list, tuple)):
+            return False
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            return len(value) == len(args) and all(_matches(a, v) for a, v in zip(args, value))
+        return all(_matches(args[0], v) for v in value) if args else True
+    if origin in (dict, collections.abc.Mapping):
+        return isinstance(value, Mapping) and all(_matches(args[1], v) for v in value.values())
+    if dataclasses.is_dataclass(hint):
+        return isinstance(value, Mapping)
+    return isinstance(value, hint) if isinstance(hint, type) else True
