@@ -43,9 +43,10 @@ import torch
 import yaml
 from torch.utils.data import Dataset
 
-from pureacl.config import merge_strict
+from pureacl.config import merge_strict, structured
 from pureacl.geometry import Camera, GeoOrigin, OrthoCamera, Pose3, mercator_mpp
 
+from .conf import FordConf
 from .sample import (
     OffsetRanges,
     check_patch_fits,
@@ -209,19 +210,7 @@ class FordCrossView(Dataset):
         conf: overrides of :attr:`default_conf` (strict).
     """
 
-    default_conf = {
-        "cameras": ["FL", "RR", "SL", "SR"],
-        "image_size": None,      # [W, H] for every camera; None keeps the native size
-        "camera_heights": None,  # {name: m} overrides (see the module docstring)
-        "sat_size": 256,
-        "sat_mpp": 0.32,
-        "offset_ranges": {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0},
-        "seed": None,            # None: fresh offsets per access; int: reproducible per index
-        "stride": 1,             # keep every stride-th frame
-        "require_satellite": True,
-        "splits": {"train": ["2017-08-04-V2-Log4"], "val": ["2017-10-26-V2-Log4"],
-                   "test": ["2017-10-26-V2-Log4"]},
-    }
+    default_conf = structured(FordConf)  # keys, types and defaults: pureacl.data.conf.FordConf
 
     def __init__(self, root: str | Path, logs: str | Sequence[str], conf: Mapping | None = None):
         self.conf = merge_strict(self.default_conf, conf or {})

@@ -34,9 +34,10 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from pureacl.config import merge_strict
+from pureacl.config import merge_strict, structured
 from pureacl.geometry import Camera, OrthoCamera, Pose2, Pose3, mercator_mpp
 
+from .conf import KittiConf
 from .sample import (
     OffsetRanges,
     check_patch_fits,
@@ -338,20 +339,7 @@ class KittiCrossView(Dataset):
         conf: overrides of :attr:`default_conf` (strict).
     """
 
-    default_conf = {
-        "image_size": None,         # [W, H] to resize to, None keeps the native size
-        "camera_height": 1.65,      # camera 02 above the ground (m)
-        "sat_size": 256,            # patch side given to the model (px)
-        "sat_mpp": 0.32,            # patch resolution (m/px)
-        "sat_zoom": 18,             # tile resolution: mercator_mpp(lat, zoom, scale)
-        "sat_scale": 2,
-        "offset_ranges": {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0},
-        "seed": None,               # None: fresh offsets per access; int: reproducible per index
-        "require_satellite": True,  # False: no sat_image / sat_camera (e.g. raw KITTI without tiles)
-        # True: add ``ground_mask`` int8 [1, H, W] from ROOT/masks/<date>/<drive>/<frame>.png (simulator:
-        # 1 ground plane, 0 sky or object; -1 everywhere when a frame has no mask file)
-        "masks": False,
-    }
+    default_conf = structured(KittiConf)  # keys, types and defaults: pureacl.data.conf.KittiConf
 
     def __init__(self, root: str | Path, split: str | Sequence[str], conf: Mapping | None = None):
         self.conf = merge_strict(self.default_conf, conf or {})

@@ -11,37 +11,30 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
 
-from ..config import merge_strict
+from ..config import merge_strict, structured
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3
 from ..geometry.conventions import plane_to_body, wrap_angle
+from .conf import BaselineConf
 
-DEFAULT_BASELINE_CONF: dict[str, Any] = {
-    "search_m": 7.5,          # half-width of the (x, y) search window around the initial position (m)
-    "yaw_range_deg": 15.0,    # half-width of the yaw search
-    "yaw_step_deg": 2.0,      # coarse yaw step, then a pass at yaw_step/4 around the best (parabolic refinement)
-    "template_m": 25.0,       # half-width of the bird's-eye template (m)
-    "max_distance_m": 30.0,   # ground points farther from the vehicle are not used
-    "min_coverage": 0.02,     # fraction of template pixels that must be seen by a camera
-    "feature": "gray",        # gray | grad (gradient magnitude)
-}
+# keys, types and comments in pureacl.train.conf.BaselineConf
+DEFAULT_BASELINE_CONF = structured(BaselineConf)
 
 
-def to_feature(images: torch.Tensor, kind: str) -> torch.Tensor:
-    """[..., 3, H, W] RGB in [0, 1] -> [..., 1, H, W] single-channel feature."""
+def to_feature(images: torch.Tensor, kind: Literal["gray", "grad"]) -> torch.Tensor:
+    """[..., 3, H, W] RGB in [0, 1] -> [..., 1, H, W] single-channel feature (``kind`` is
+    ``BaselineConf.feature``, checked when the conf is merged)."""
     g = (0.299 * images[..., 0, :, :] + 0.587 * images[..., 1, :, :] + 0.114 * images[..., 2, :, :]).unsqueeze(-3)
     if kind == "gray":
         return g
-    if kind == "grad":
-        flat = g.reshape(-1, 1, *g.shape[-2:])
-        gx = F.pad(flat[..., :, 1:] - flat[..., :, :-1], (0, 1, 0, 0))
-        gy = F.pad(flat[..., 1:, :] - flat[..., :-1, :], (0, 0, 0, 1))
-        return (gx.square() + gy.square()).sqrt().reshape(g.shape)
-    raise ValueError(f"unknown feature {kind!r} (gray, grad)")
+    flat = g.reshape(-1, 1, *g.shape[-2:])
+    gx = F.pad(flat[..., :, 1:] - flat[..., :, :-1], (0, 1, 0, 0))
+    gy = F.pad(flat[..., 1:, :] - flat[..., :-1, :], (0, 0, 0, 1))
+    return (gx.square() + gy.square()).sqrt().reshape(g.shape)
 
 
 def ipm_templates(feat: torch.Tensor, cameras: Camera, T_cam2body: Pose3, yaws: torch.Tensor, mpp: float,

@@ -7,7 +7,6 @@ Each study is an importable function of a model (or checkpoint) and a dataset de
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -17,13 +16,13 @@ import torch
 from matplotlib.figure import Figure
 from PIL import Image
 
-from ..config import merge_strict, open_section
+from ..config import merge_strict, structured
 from ..data.sample import collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
 from ..model.api import RIGS, model_from_checkpoint, training_data
 from ..model.pureacl import INLIER_FEATURE_FNS, INLIER_FEATURES, inlier_features
 from ..paths import weights_dir
-from .baseline import DEFAULT_BASELINE_CONF, baseline_fn
+from .baseline import baseline_fn
 from .calibration import (
     auroc,
     calibration_report,
@@ -37,28 +36,14 @@ from .calibration import (
     reliability,
 )
 from .components import build_dataset
+from .conf import EvalConf
 from .evaluate import FrameResults, frame_subset, initial_results, run_baseline, run_model, seed_everything
 
 INLIER_RADIUS_M = 1.0  # a PureACL fix is an inlier within this position error
 
-DEFAULT_EVAL_CONF: dict[str, Any] = {
-    "batch_size": 4,
-    "max_frames": 0,                 # 0 = the whole split (frames spread evenly otherwise)
-    "seed": 0,                       # RNG of the random-keypoint ablation
-    "offset_seed": 1234,             # offsets of splits without frozen offsets (seeded per index)
-    "baselines": True,
-    "baseline": copy.deepcopy(DEFAULT_BASELINE_CONF),
-    "data": open_section(),          # dataset-conf overrides over the checkpoint's training data conf
-    "model": open_section(),         # model-conf overrides at load time (e.g. optimizer.basin.enabled=true)
-    "convergence": {"translation_m": [5.0, 10.0, 15.0], "yaw_deg": [5.0, 15.0, 30.0, 45.0, 60.0],
-                    "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
-    "figure": {"frames": [0, 1]},
-    "progress": True,
-    # calibrate: the inlier model's features (names of INLIER_FEATURE_FNS; [] = INLIER_FEATURES) and an
-    # optional .npz that receives every known feature and the errors of the val and test frames
-    "inlier_features": [],
-    "calibration_dump": "",
-}
+# keys, types and comments in pureacl.train.conf.EvalConf (its "baseline" section: BaselineConf, the
+# defaults of DEFAULT_BASELINE_CONF)
+DEFAULT_EVAL_CONF = structured(EvalConf)
 
 # name -> (model conf override, dataset conf override, needs a checkpoint trained with it)
 ABLATIONS: dict[str, tuple[dict, dict, bool]] = {

@@ -26,45 +26,12 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from ..config import dump_config, open_section
+from ..config import dump_config, structured
+from .conf import TrainConf
 from .sampling import ResumableBatchSampler, SeededDataset, steps_per_epoch
 
-DEFAULT_TRAIN_CONF: dict[str, Any] = {
-    "data": {
-        "layout": "kitti",          # kitti | ford
-        "root": "data/sim_front",
-        "extra_roots": [],          # more roots of the same layout whose train split is appended
-        "train_split": "train",
-        "val_split": "val",
-        "conf": open_section(),     # passed to the dataset (KittiCrossView / FordCrossView conf)
-    },
-    "model": open_section(),        # overrides of PureACL.default_conf
-    "init_from": None,              # checkpoint whose weights initialise the model (fine-tuning)
-    "optim": {
-        "lr": 1.0e-4,
-        "weight_decay": 0.0,
-        "grad_clip": 1.0,           # max gradient norm, 0 = off
-        "schedule": "cosine",       # constant | cosine | step
-        "warmup_steps": 0,
-        "final_lr_factor": 0.1,     # cosine floor / step decay factor
-    },
-    "train": {
-        "batch_size": 4,
-        "max_steps": 1000,
-        "max_minutes": 0.0,         # stop (with a checkpoint) after this wall time, 0 = off
-        "stop_at_step": 0,          # stop (with a checkpoint) at this step without changing the schedule
-        "num_workers": 0,
-        "seed": 0,
-        "log_every": 10,
-        "checkpoint_every": 100,
-        "keep_checkpoints": 2,
-        "device": "auto",           # auto | cpu | cuda
-        "threads": 0,               # torch intra-op threads, 0 = leave as is
-        "find_unused_parameters": True,
-        "progress": True,
-    },
-    "output": {"dir": "runs/train"},
-}
+# the defaults of train(): keys, types and comments in pureacl.train.conf.TrainConf
+DEFAULT_TRAIN_CONF = structured(TrainConf)
 
 
 @dataclass
@@ -149,9 +116,7 @@ def lr_factor(step: int, conf: Mapping[str, Any], max_steps: int) -> float:
         return 1.0
     if conf["schedule"] == "cosine":
         return floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * frac))
-    if conf["schedule"] == "step":
-        return 1.0 if frac < 0.7 else floor
-    raise ValueError(f"unknown schedule {conf['schedule']!r}")
+    return 1.0 if frac < 0.7 else floor  # "step" (OptimConf.schedule admits nothing else)
 
 
 def rng_state() -> dict[str, Any]:
