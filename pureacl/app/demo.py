@@ -14,7 +14,8 @@ Stages (each printed with its wall time):
    batch smoother of :mod:`fusion.smoother` over the service's journal) against the ground truth;
 5. **report**: one self-contained HTML page (:mod:`pureacl.report`) in ``--out``.
 
-Public API: :data:`DEFAULT_CONF`, :data:`TINY`, :func:`build_conf`, :func:`run_demo`, :class:`DemoError`.
+Public API: :data:`DEFAULT_CONF` (structured: declared by :class:`pureacl.app.demo_conf.DemoConf`),
+:data:`TINY` (overrides of it), :func:`build_conf`, :func:`run_demo`, :class:`DemoError`.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ from fusion.drive import read_drive
 from fusion.metrics import ate
 from fusion.smoother import smooth_log
 from pureacl import report as R
-from pureacl.config import load_config, merge_strict, open_section
+from pureacl.app.demo_conf import DEFAULT_CONF
+from pureacl.config import load_config, merge_strict
 from pureacl.data.sample import read_rgb_uint8
 from pureacl.data.tiles import TileSource
 from pureacl.geometry import Pose2, pose_errors
@@ -68,32 +70,8 @@ from service.zconf import client_conf, free_port, make_zenoh_config
 VEHICLE = "car1"
 PREFIX = "pureacl/v1"
 
-DEFAULT_CONF: dict[str, Any] = {
-    "sim": {
-        "seed": 42,              # town seed 42000: no training dataset uses it (checked at run time)
-        "origin": {"lat": 48.95, "lon": 8.50},   # ~7 km from the training towns
-        "duration_s": 90.0,      # drive length
-        "frames": None,          # camera frames (overrides duration_s)
-        "frame_rate_hz": 5.0,    # camera rate (odometry keeps the simulator's 50 Hz)
-        "gps_rate_hz": None,     # None: the camera rate (fusion attaches a fix to a frame within 0.1 s)
-        "size": None,            # camera image WxH; None: the rig's CPU default (320x96)
-        "road_margin_m": 80.0,   # roads this far inside the 400-m town: the 82-m satellite patch stays on the map
-        "overrides": open_section(),  # any further `pureacl sim` config keys (nested)
-    },
-    "data": {"root": None},      # cache root of generated towns; None: $PUREACL_DATA/demo or ./data/demo
-    "model": {"checkpoint": None},   # None: the shipped weights pureacl/weights/pureacl_front.pt
-    "service": {
-        "threads": 2,            # torch threads of the localizer
-        "every_n": 1,            # PureACL on every n-th processed frame
-        "sat_size": 256,         # satellite patch (px) at the model's training resolution (0.32 m/px)
-        "odom_wait_s": 0.25,
-        "fusion": open_section(mode="full"),  # fusion.engine.default_conf overrides; a short drive: the whole graph
-    },
-    "replay": {"rate": 1.0, "encoding": "png", "drain_timeout_s": 60.0},  # rate: x real time (0: no waits)
-    "report": {"enabled": True, "zoom_half_m": 20.0},
-}
-
-# `--tiny`: the size of the test (a few seconds of driving in a small town, small images).
+# `--tiny`: the size of the test (a few seconds of driving in a small town, small images); overrides of
+# DEFAULT_CONF, merged strictly (and so type-checked) by build_conf.
 TINY: dict[str, Any] = {
     "sim": {"duration_s": 8.0, "frame_rate_hz": 5.0, "size": "160x48", "road_margin_m": 45.0,
             "overrides": {"town": {"size_m": 200.0, "roads": {"grid": 2},
