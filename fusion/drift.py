@@ -16,11 +16,12 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from pureacl.config import merge_strict, open_section
+from pureacl.config import merge_strict
 from pureacl.geometry.covariance import G_body2map, cov_body_to_map
 
 from . import factors as F
 from .adapter import geodetic_from_enu
+from .conf import default_drift_conf
 from .drive import Drive
 from .engine import FusionEngine, default_conf
 from .metrics import nees, summary
@@ -31,14 +32,8 @@ ClosedLoop = Callable[[FusionEngine, int, float], "dict | None"]
 
 __all__ = ["drift_conf", "simulate_visual", "run_drift", "DriftResult", "dead_reckon"]
 
-drift_conf: dict = {
-    "visual": {"mode": "simulated", "sigma_lat": 0.3, "sigma_long": 0.5, "sigma_yaw_deg": 1.0,
-               "outlier_share": 0.0, "outlier_min_m": 5.0, "outlier_max_m": 20.0, "outlier_yaw_deg": 10.0,
-               "every": 1, "delay_s": 0.3, "seed": 1,
-               "map_offset_m": [0.0, 0.0]},   # simulated fixes: the map's misregistration (map = world + offset)
-    "engine": open_section(),  # overrides of fusion.engine.default_conf
-    "rpe_m": 100.0,
-}
+# every key with its type and default: fusion/conf.py (DriftConf)
+drift_conf: dict = default_drift_conf()
 
 
 @dataclass

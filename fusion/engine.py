@@ -48,72 +48,15 @@ from .adapter import enu_from_geodetic, frame_key, from_gtsam, to_gtsam
 from .areas import MapAreas
 from .backend import Backend
 from .batch import batch_optimize, link_consistent, marginals, segment_factors
+from .conf import default_engine_conf
 from .gate import Gate, GateResult, Measurement
 from .initializer import Initializer, Streaks, dead_reckoning
 from .log import MeasurementLog, write_log
 
 __all__ = ["FusionEngine", "GateResult", "default_conf", "batch_optimize"]
 
-default_conf: dict = {
-    "mode": "fixed_lag",                # "fixed_lag" (bounded cost, hours-long drives) or "full" (iSAM2 over all)
-    "lag_s": 10.0,                      # fixed-lag window, seconds (delayed results older than this: too_late)
-    "record": False,                    # keep the measurement log in memory (to_log / write_log)
-    "store_graph": True,                # keep every factor for smooth() (full mode)
-    "odom_keep_s": 2.0,                 # odometry history kept behind the newest frame (predict)
-    "keep_trajectory": True,            # fixed lag: keep final estimates of marginalised frames (24 B/frame)
-    "max_pending_decisions": 10000,     # decisions() buffer (oldest dropped, counted, if never drained)
-    "max_rejected": 100000,             # rejected measurements kept for rejected() / offline re-gating
-    "isam2": {"relinearize_threshold": [0.25, 0.25, 0.05], "state_relinearize_threshold": 1.0, "relinearize_skip": 1,
-              "factorization": "CHOLESKY",
-              "find_unused_factor_slots": True},
-    "odometry": {
-        "var_scale": 1.0,               # multiplies the readings' own variances
-        "rel_sigma_v": 0.015,           # slowly varying speed-scale error (fraction; set to the odometry's)
-        "sigma_w_bias": 0.002,          # slowly varying gyro bias, rad/s
-        "corr_time": 1.0,               # seconds: how long those errors stay correlated
-        "lateral_sigma": 0.03,          # slip, m per sqrt(m) (KITTI OXTS: a car's real side-slip)
-        "yaw_sigma_per_m": 0.002,       # rad per sqrt(m)
-        "min_var": 1e-10,
-        "no_odom_sigma": [2.0, 0.3],    # m/s, rad/s per sqrt(s) before any odometry (no motion information)
-        "max_hold_s": 0.5,              # a reading (or the last pose increment's rate) is held at most this long
-        # beyond the hold: the last twist rate continues, its speed / yaw-rate errors growing with the time
-        # since the reading (m/s + m/s² x age, rad/s + rad/s² x age; lateral slip m²/s)
-        "gap": {"sigma_v": 0.5, "sigma_acc": 1.5, "sigma_w": 0.05, "sigma_yaw_acc": 0.15, "sigma_lat": 0.5},
-        # pose-form odometry (add_odometry_pose) without a covariance: noise per metre travelled and per
-        # radian turned (m / sqrt(m), rad / sqrt(rad), rad / sqrt(m)) plus a floor per increment
-        # (defaults: S-PTAM stereo SLAM on KITTI 00 over 10-frame increments)
-        "pose": {"sigma_xy_per_m": 0.06, "sigma_yaw_per_rad": 0.02, "sigma_yaw_per_m": 0.005,
-                 "min_sigma_xy": 0.002, "min_sigma_yaw": 0.0002},
-    },
-    # sensor errors as states (GTSAM variables per frame): the odometry's speed-scale error and gyro bias
-    # (Point2 C(k), random walk; the odometry's rel_sigma_v / sigma_w_bias / corr_time white-noise terms are
-    # then left out) and a first-order Gauss-Markov GPS bias per receiver (Point2 per frame, ENU metres)
-    "states": {"odometry": True, "scale_sigma": 0.03, "gyro_bias_sigma": 0.01,   # prior std: fraction, rad/s
-               "scale_rw": 0.001, "gyro_bias_rw": 0.0005,                       # random walk per sqrt(s)
-               "gps_bias": True, "gps_bias_sigma": 2.0, "gps_bias_tau_s": 60.0,  # m, s
-               "gps_receivers": ["default"]},                                   # names for add_gps(receiver=)
-    # map misregistration as a state: a Point2 M(k) per frame (ENU metres; the satellite map images the world
-    # shifted by it, so a PureACL fix measures Pose2(t + m, yaw)), a random walk of rw_sigma m per sqrt(s)
-    # inside a map area (a square cell of area_m metres of the map; 0: one area) and a fresh prior on entering
-    # an area: that area's entry in `prior` ({"area": id, "offset": [m, m], "sigma": [m, m]}, e.g. the
-    # map_offsets() of an earlier drive), else zero mean with prior_sigma_m. Observed through GPS over time.
-    "map_offset": {"enabled": False, "prior_sigma_m": 1.0, "rw_sigma": 0.001, "area_m": 0.0, "prior": []},
-    "visual": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
-               "nonconverged": "reject", "inflate": 25.0, "frame_tol_s": 0.005,
-               # PureACL's calibrated inlier probability p (quality.inlier_prob, where the checkpoint
-               # has an inlier model): below min_prob the fix is rejected; weight: covariance / max(p, 0.05)
-               "inlier": {"min_prob": 0.0, "weight": False}},
-    "gps": {"kernel": "huber", "k": 3.0, "gate": True, "gate_prob": 0.999, "cov_scale": 1.0,
-            "max_dt": 0.1},
-    "startup": {"min_span_m": 15.0, "min_fixes": 5, "pos_sigma": 5.0, "yaw_sigma": 0.3,
-                "min_visual_support": 2, "visual_cov_scale": 4.0},
-    # re-initialise after this many gate rejections in a row (PureACL; GPS alone needs a longer streak,
-    # since a GPS bias must not override good PureACL fixes; an accepted PureACL result resets both)
-    "kidnap": {"consecutive": 20, "min_time_s": 2.0, "consecutive_gps": 50, "min_time_gps_s": 10.0},
-    # offline smoothing (batch_problem): odometry links two segments unless the link fails this chi-square gate
-    # (a true discontinuity, kidnap or sensor jump, is tens of sigmas; a spurious re-initialisation is not)
-    "link_prob": 0.9999,
-}
+# every key with its type, default and unit: fusion/conf.py (EngineConf)
+default_conf: dict = default_engine_conf()
 
 
 class FusionEngine:

@@ -139,7 +139,7 @@ def resolve_config_path(name: str | Path) -> Path:
 def load_config(defaults: Mapping[str, Any], path: str | Path | None = None,
                 overrides: Sequence[str] = ()) -> dict:
     """Defaults <- YAML file <- overrides, each merged strictly."""
-    conf = copy.deepcopy(dict(defaults))
+    conf = copy.deepcopy(defaults) if isinstance(defaults, Section) else copy.deepcopy(dict(defaults))
     if path is not None:
         with open(resolve_config_path(path)) as f:
             conf = merge_strict(conf, yaml.safe_load(f) or {})

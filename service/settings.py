@@ -4,8 +4,8 @@ Every key is declared in :class:`ServiceConfig`; a misspelt one, at any depth (`
 ``vehicles.car1.calibrashun``), is a :class:`~pureacl.errors.ConfigError` naming its dotted path, and so is
 a value of the wrong type or a mode outside its choices. :func:`load_service_config` returns the
 validated config as plain nested dicts (the form the service, its tests and its tools read). The
-``fusion`` section is checked against ``fusion.engine.default_conf``, imported when a config is loaded,
-not when this module is.
+``fusion`` section is checked against the engine's structured config (``fusion.conf.EngineConf``, light:
+no gtsam).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal, get_args, get_origin
 import yaml
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, field_validator
 
+from fusion.conf import default_engine_conf
 from pureacl.config import merge_strict, parse_overrides
 from pureacl.errors import ConfigError
 
@@ -217,11 +218,9 @@ def load_service_config(path: str | Path | None = None, overrides: Sequence[str]
 
 def _fusion_section(user: Mapping[str, Any]) -> dict[str, Any]:
     """fusion.engine.default_conf <- the service's settings <- ``user``, strictly (``fusion.`` paths)."""
-    from fusion.engine import default_conf  # gtsam: here, so that importing the service's config stays light
-
     if not isinstance(user, Mapping):
         raise ConfigError(f"fusion must be a mapping of fusion.engine.default_conf keys, got {user!r}")
-    return merge_strict(merge_strict(default_conf, FUSION_SERVICE_DEFAULTS), user, "fusion.")
+    return merge_strict(merge_strict(default_engine_conf(), FUSION_SERVICE_DEFAULTS), user, "fusion.")
 
 
 def _layer(base: dict[str, Any], update: Any, where: str) -> dict[str, Any]:

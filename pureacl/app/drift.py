@@ -63,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
     conf = load_config(drift_conf, args.config, args.overrides)
     if args.outlier_share is not None:
         conf["visual"]["outlier_share"] = args.outlier_share
+    conf["visual"]["mode"] = args.visual
     drive = read_drive(find_drive(args.dataset, args.drive))
     visual, closed_loop = None, None
     if args.visual == "model":  # optional: needs pureacl.model and the drive's frames

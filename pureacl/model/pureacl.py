@@ -22,6 +22,7 @@ from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_er
 from ..geometry.conventions import wrap_angle
 from .backbone import UNet
 from .camera_fusion import fuse_levels
+from .conf import default_model_conf
 from .embedding import ground_embedding, satellite_embedding
 from .keypoints import candidate_mask, detect_keypoints, merged_confidence
 from .optimizer import (
@@ -43,58 +44,13 @@ REQUIRED_KEYS = ("images", "cameras", "T_cam2body", "sat_image", "sat_camera", "
 class PureACL(nn.Module):
     """PureACL with a strict config; see :attr:`default_conf` and docs/CONTRACTS.md "Model API"."""
 
-    default_conf: dict[str, Any] = {
-        "backbone": {"encoder_channels": [16, 32, 64, 64], "first_stride": 2, "output_strides": [8, 4, 2],
-                     "feature_dims": [16, 16, 16], "norm": "group"},
-        "embedding": {"enabled": True, "max_distance": 200.0, "sat_height": -1.0, "no_ground_value": 0.0,
-                      # satellite embedding relative to T_init (trained design) or, as a diagnostic of
-                      # a per-area feature cache, to a north-up reference sat_reference_offset_m (E, N)
-                      # from T_init ("area"; docs/BENCHMARKS.md "LM and frame speed, round 2")
-                      "sat_reference": "init", "sat_reference_offset_m": [0.0, 0.0]},
-        "confidence": {"mode": "dual"},  # dual (V and O) | single (ablation: one map, O = 1)
-        "keypoints": {"mode": "vokd", "num_per_camera": 256, "patch_size": 8, "max_distance": 100.0},
-        "fusion": {"mode": "max"},  # max | mean
-        "optimizer": {"iterations": 20, "train_iterations": 5, "damping": 0.01, "learn_damping": True,
-                      "robust": "cauchy", "robust_scale": 0.25, "grad_mode": "central", "early_stop": True,
-                      "tol_translation": 1e-4, "tol_yaw": 1e-5, "min_points": 4, "detach_between_levels": True,
-                      # inference without gradients: auto | cpp | torch (pureacl.model.lm_fast)
-                      "backend": "auto",
-                      # inference only: dense cost search over the prior's window on the coarsest
-                      # level; the LM starts in its best basin, its landscape feeds the covariance
-                      "basin": {"enabled": False, "xy_m": 6.0, "xy_step_m": 1.5, "yaw_deg": 15.0,
-                                "yaw_step_deg": 3.0, "sep_m": 2.0, "sep_deg": 5.0, "temperature": 0.05,
-                                "max_points": 128, "level": 0}},  # level: 0 coarsest ... 2 finest
-        # yaw_lever_m > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the
-        # keypoints' mean range is ~10 m, so their reprojection barely sees sub-degree yaw errors
-        "loss": {"pab_alpha": 10.0, "pab_weight": 1.0, "reproj_weight": 1.0, "yaw_lever_m": 0.0,
-                 # ground_weight > 0: BCE of O on every ground level against the batch's ground_mask
-                 # (simulator occluder masks; -1 = unknown pixels are ignored)
-                 "ground_weight": 0.0,
-                 # contrast_weight > 0: PAB's ratio term against contrast_poses random wrong poses
-                 # contrast_min_m..contrast_max_m and up to contrast_yaw_deg from the truth, per level:
-                 # rewards a cost landscape whose minimum is sharp at the true pose
-                 "contrast_weight": 0.0, "contrast_poses": 8, "contrast_min_m": 1.0, "contrast_max_m": 5.0,
-                 "contrast_yaw_deg": 10.0},
-        "cov_scale": 1.0,
-        # the calibrated uncertainty (pureacl eval --study calibrate): quality.inlier_prob p =
-        # sigmoid(inlier_coef . features + inlier_bias) over INLIER_FEATURES (an empty coef: no
-        # inlier model, p = 1) and cov_map = cov_scale * Sigma_LM + basin_weight * Sigma_basin
-        # + outlier_weight * (1 - p) * diag(outlier_cov)
-        "uncertainty": {"basin_weight": 0.0, "outlier_weight": 0.0, "outlier_cov": [1.0, 1.0, 0.01],
-                        "inlier_coef": [], "inlier_bias": 0.0,
-                        "inlier_features": []},  # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
-        # the input the model was trained at, recorded by the first training forward pass:
-        # image_size [W, H] of every ground camera (other sizes are resized to it, K scaled with
-        # them), sat_size (px) and sat_mpp (m/px) of the satellite patch (see native_patch)
-        "input": {"image_size": None, "sat_size": None, "sat_mpp": None},
-    }
+    # every key with its type and default: pureacl/model/conf.py (ModelConf)
+    default_conf: dict[str, Any] = default_model_conf()
 
     def __init__(self, conf: Mapping[str, Any] | None = None):
         super().__init__()
         self.conf = merge_strict(self.default_conf, conf or {})
         bb, c = self.conf["backbone"], self.conf
-        if c["confidence"]["mode"] not in ("dual", "single"):
-            raise ValueError(f"confidence.mode must be dual or single, got {c['confidence']['mode']!r}")
         self.num_levels = len(bb["output_strides"])
         self.backbone = UNet(6 if c["embedding"]["enabled"] else 3, bb["encoder_channels"], bb["first_stride"],
                              bb["output_strides"], bb["feature_dims"],
@@ -166,8 +122,6 @@ class PureACL(nn.Module):
             if e["sat_reference"] == "area":
                 off = torch.as_tensor(e["sat_reference_offset_m"], dtype=T_init.data.dtype, device=T_init.data.device)
                 T_emb = Pose2(torch.cat([T_init.data[:, :2] + off, torch.zeros_like(T_init.data[:, 2:])], -1))
-            elif e["sat_reference"] != "init":
-                raise ValueError(f"embedding.sat_reference must be init or area, got {e['sat_reference']!r}")
             emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
                                         e["sat_height"])
             grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)

@@ -1,0 +1,165 @@
+"""The model's structured config: every key of :attr:`pureacl.model.PureACL.default_conf` with its type.
+
+Light on purpose (no torch): ``pureacl.config.structured(ModelConf)`` is the default, and a checkpoint's
+stored conf, a YAML file or ``key=value`` overrides are checked against these declarations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from ..config import Section, structured
+
+__all__ = ["ModelConf", "BackboneConf", "EmbeddingConf", "ConfidenceConf", "KeypointsConf", "CameraFusionConf",
+           "BasinConf", "OptimizerConf", "LossConf", "UncertaintyConf", "InputConf", "default_model_conf"]
+
+
+def _list(*values):
+    return field(default_factory=lambda: list(values))
+
+
+@dataclass
+class BackboneConf:
+    """The U-Net: encoder widths, the first stride and the three output levels (coarse to fine)."""
+
+    encoder_channels: list[int] = _list(16, 32, 64, 64)
+    first_stride: int = 2
+    output_strides: list[int] = _list(8, 4, 2)
+    feature_dims: list[int] = _list(16, 16, 16)
+    norm: Literal["group", "batch", "none"] = "group"
+
+
+@dataclass
+class EmbeddingConf:
+    """The camera-aware spatial embedding (3 extra input channels)."""
+
+    enabled: bool = True
+    max_distance: float = 200.0
+    sat_height: float = -1.0
+    no_ground_value: float = 0.0
+    # satellite embedding relative to T_init (trained design) or, as a diagnostic of a per-area feature cache,
+    # to a north-up reference sat_reference_offset_m (E, N) from T_init ("area"; docs/BENCHMARKS.md
+    # "LM and frame speed, round 2")
+    sat_reference: Literal["init", "area"] = "init"
+    sat_reference_offset_m: list[float] = _list(0.0, 0.0)
+
+
+@dataclass
+class ConfidenceConf:
+    mode: Literal["dual", "single"] = "dual"   # dual (V and O) | single (ablation: one map, O = 1)
+
+
+@dataclass
+class KeypointsConf:
+    mode: Literal["vokd", "uniform", "random"] = "vokd"
+    num_per_camera: int = 256
+    patch_size: int = 8
+    max_distance: float = 100.0
+
+
+@dataclass
+class CameraFusionConf:
+    mode: Literal["max", "mean"] = "max"   # how the cameras' confidences are fused
+
+
+@dataclass
+class BasinConf:
+    """Inference only: a dense cost search over the prior's window on one level; the LM starts in its best
+    basin, and its landscape feeds the covariance."""
+
+    enabled: bool = False
+    xy_m: float = 6.0
+    xy_step_m: float = 1.5
+    yaw_deg: float = 15.0
+    yaw_step_deg: float = 3.0
+    sep_m: float = 2.0
+    sep_deg: float = 5.0
+    temperature: float = 0.05
+    max_points: int = 128
+    level: int = 0   # 0 coarsest ... 2 finest
+
+
+@dataclass
+class OptimizerConf:
+    """The Levenberg-Marquardt refinement, per level."""
+
+    iterations: int = 20
+    train_iterations: int = 5
+    damping: float = 0.01
+    learn_damping: bool = True
+    robust: Literal["cauchy", "huber", "l2"] = "cauchy"
+    robust_scale: float = 0.25
+    grad_mode: Literal["central", "bilinear"] = "central"
+    early_stop: bool = True
+    tol_translation: float = 1e-4
+    tol_yaw: float = 1e-5
+    min_points: int = 4
+    detach_between_levels: bool = True
+    backend: Literal["auto", "cpp", "torch"] = "auto"   # inference without gradients (pureacl.model.lm_fast)
+    basin: BasinConf = field(default_factory=BasinConf)
+
+
+@dataclass
+class LossConf:
+    pab_alpha: float = 10.0
+    pab_weight: float = 1.0
+    reproj_weight: float = 1.0
+    # > 0 adds yaw/<l> = lever * |yaw error| per level (a point at that range): the keypoints' mean range is
+    # ~10 m, so their reprojection barely sees sub-degree yaw errors
+    yaw_lever_m: float = 0.0
+    # > 0: BCE of O on every ground level against the batch's ground_mask (simulator occluder masks;
+    # -1 = unknown pixels are ignored)
+    ground_weight: float = 0.0
+    # > 0: PAB's ratio term against contrast_poses random wrong poses contrast_min_m..contrast_max_m and up
+    # to contrast_yaw_deg from the truth, per level: rewards a landscape whose minimum is sharp at the truth
+    contrast_weight: float = 0.0
+    contrast_poses: int = 8
+    contrast_min_m: float = 1.0
+    contrast_max_m: float = 5.0
+    contrast_yaw_deg: float = 10.0
+
+
+@dataclass
+class UncertaintyConf:
+    """The calibrated uncertainty (``pureacl eval --study calibrate``): ``quality.inlier_prob`` p =
+    sigmoid(inlier_coef . features + inlier_bias) over the inlier features (an empty coef: no inlier model,
+    p = 1) and cov_map = cov_scale * Sigma_LM + basin_weight * Sigma_basin + outlier_weight * (1 - p) *
+    diag(outlier_cov)."""
+
+    basin_weight: float = 0.0
+    outlier_weight: float = 0.0
+    outlier_cov: list[float] = _list(1.0, 1.0, 0.01)
+    inlier_coef: list[float] = _list()
+    inlier_bias: float = 0.0
+    inlier_features: list[str] = _list()   # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
+
+
+@dataclass
+class InputConf:
+    """The input the model was trained at, recorded by the first training forward pass: image_size [W, H] of
+    every ground camera (other sizes are resized to it, K scaled with them), sat_size (px) and sat_mpp
+    (m/px) of the satellite patch (see native_patch)."""
+
+    image_size: list[int] | None = None
+    sat_size: int | None = None
+    sat_mpp: float | None = None
+
+
+@dataclass
+class ModelConf:
+    backbone: BackboneConf = field(default_factory=BackboneConf)
+    embedding: EmbeddingConf = field(default_factory=EmbeddingConf)
+    confidence: ConfidenceConf = field(default_factory=ConfidenceConf)
+    keypoints: KeypointsConf = field(default_factory=KeypointsConf)
+    fusion: CameraFusionConf = field(default_factory=CameraFusionConf)
+    optimizer: OptimizerConf = field(default_factory=OptimizerConf)
+    loss: LossConf = field(default_factory=LossConf)
+    cov_scale: float = 1.0   # calibration factor of the LM covariance, fitted on held-out data
+    uncertainty: UncertaintyConf = field(default_factory=UncertaintyConf)
+    input: InputConf = field(default_factory=InputConf)
+
+
+def default_model_conf() -> Section:
+    """A fresh default model conf (a :class:`~pureacl.config.Section` of :class:`ModelConf`)."""
+    return structured(ModelConf)
