@@ -90,11 +90,11 @@ def test_sim_wrong_top_level_types_name_the_key(override, where):
         merge_strict(SIM_DEFAULT, parse_overrides([override]))
 
 
-@pytest.mark.xfail(strict=True, reason="pureacl.config.load_config copies the defaults with dict(defaults), which "
-                   "drops the top-level Section's schema: top-level keys are only kind-checked there")
-def test_load_config_checks_top_level_keys_against_the_schema():
-    with pytest.raises(ConfigError, match="'rig'"):
-        load_config(SIM_DEFAULT, "sim_default", ["rig=back"])
+@pytest.mark.parametrize("override, where", [("rig=back", "rig"), ("size=320", "size")])
+def test_load_config_checks_top_level_keys_against_the_schema(override, where):
+    with pytest.raises(ConfigError, match=f"'{where}'"):
+        load_config(SIM_DEFAULT, "sim_default", [override])
+    assert isinstance(load_config(SIM_DEFAULT, "sim_default"), Section)
 
 
 @pytest.mark.parametrize("override, where", [
