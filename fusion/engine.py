@@ -52,6 +52,7 @@ from .conf import default_engine_conf
 from .gate import Gate, GateResult, Measurement
 from .initializer import Initializer, Streaks, dead_reckoning
 from .log import MeasurementLog, write_log
+from .odometry import OdometryBuffer
 
 __all__ = ["FusionEngine", "GateResult", "default_conf", "batch_optimize"]
 
@@ -67,13 +68,10 @@ class FusionEngine:
         self.origin = origin
         self.stamps: list[float] = []
         self._speed: list[float] = []              # held odometry speed at each frame (m/s)
-        self._odom: list[F.OdomSample] = []
-        self._odom_pose: list[F.PoseOdomSample] = []
         self._between: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}
         self._Jc: dict[int, np.ndarray | None] = {}   # d(odometry)/d(error state) of each link (velocity form)
         st = self.conf["states"]
-        slow = {"rel_sigma_v": 0.0, "sigma_w_bias": 0.0} if st["odometry"] else {}   # now states
-        self._oconf = dict(self.conf["odometry"], **slow)
+        self.odometry = OdometryBuffer(self.conf["odometry"], st["odometry"])
         self._receivers = list(st["gps_receivers"]) if st["gps_bias"] else []
         if len(self._receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
@@ -127,11 +125,11 @@ class FusionEngine:
             raise ValueError(f"frame stamp {stamp} does not increase (last {self.stamps[-1]})")
         key = len(self.stamps)
         self.stamps.append(stamp)
-        self._speed.append(self._held_speed(stamp))
+        self._speed.append(self.odometry.held_speed(stamp))
         self._counts["frames"] += 1
         self._record({"type": "frame", "stamp": stamp, "key": key})
         if key > self.seg_start:
-            delta, cov, J = self._odometry(self.stamps[key - 1], stamp)
+            delta, cov, J = self.odometry.motion(self.stamps[key - 1], stamp)
             self._between[key] = (delta, cov)
             self._Jc[key] = J
         if self.initialized:
@@ -147,12 +145,9 @@ class FusionEngine:
         stamp = float(stamp)
         self._record({"type": "odom", "stamp": stamp, "v": float(v), "yaw_rate": float(yaw_rate),
                       "var_v": float(var_v), "var_w": float(var_w)})
-        late = (self._odom and stamp < self._odom[-1].stamp) or (self.stamps and stamp < self.stamps[-1])
-        if late:
-            self._counts["odom_late"] += 1      # cannot change committed odometry; counted, not used
-            return
-        self._counts["odometry"] += 1
-        self._odom.append(F.OdomSample(stamp, float(v), float(yaw_rate), float(var_v), float(var_w)))
+        newest = self.stamps[-1] if self.stamps else None
+        ok = self.odometry.add_twist(stamp, float(v), float(yaw_rate), float(var_v), float(var_w), newest)
+        self._counts["odometry" if ok else "odom_late"] += 1   # a late reading cannot change committed odometry
 
     def add_odometry_pose(self, stamp: float, pose: np.ndarray, cov: np.ndarray | None = None) -> None:
         """Odometry in pose form (SLAM, wheel odometry, nav_msgs/Odometry poses).
@@ -173,30 +168,8 @@ class FusionEngine:
         if c is not None:
             rec["cov"] = c.tolist()
         self._record(rec)
-        late = (self._odom_pose and stamp <= self._odom_pose[-1].stamp) or (self.stamps and stamp < self.stamps[-1])
-        if late:
-            self._counts["odom_late"] += 1
-            return
-        self._counts["odometry"] += 1
-        self._odom_pose.append(F.PoseOdomSample(stamp, (float(z[0]), float(z[1]), float(z[2])), c))
-
-    def _odometry(self, t0: float, t1: float) -> tuple[gtsam.Pose2, np.ndarray, np.ndarray | None]:
-        """(delta, tangent cov [3, 3], J [3, 2] d delta / d error state or None) of the odometry over [t0, t1]."""
-        delta, cov, _ = F.integrate_odometry(self._odom, t0, t1, self._oconf, self._odom_pose)
-        pose_form = bool(self._odom_pose) and self._odom_pose[0].stamp <= t0
-        J = None
-        if self.conf["states"]["odometry"] and self._odom and not pose_form:
-            J = F.state_jacobian(self._odom, t0, t1, self._oconf, delta)
-        return delta, cov, J
-
-    def _held_speed(self, stamp: float) -> float:
-        """Speed (m/s) the odometry reports at ``stamp`` (last reading or last pose increment)."""
-        pose = [s for s in self._odom_pose[-2:]] if len(self._odom_pose) >= 2 else []
-        if pose and pose[0].stamp <= stamp:
-            a, b = pose
-            return float(np.hypot(b.pose[0] - a.pose[0], b.pose[1] - a.pose[1]) / max(b.stamp - a.stamp, 1e-9))
-        held = next((o for o in reversed(self._odom) if o.stamp <= stamp), None)
-        return abs(held.v) if held else 0.0
+        ok = self.odometry.add_pose(stamp, z, c, self.stamps[-1] if self.stamps else None)
+        self._counts["odometry" if ok else "odom_late"] += 1
 
     def add_gps(self, stamp: float, lat: float, lon: float, cov_enu, receiver: str = "default") -> GateResult:
         """A GNSS fix (degrees) with its ENU covariance [2, 2] m²; attaches to the nearest frame.
@@ -456,11 +429,7 @@ class FusionEngine:
 
     def _prune_odometry(self) -> None:
         """Keep the readings of the last ``odom_keep_s`` before the latest frame (for predict) and newer."""
-        t = self.stamps[-1] - self.conf["odom_keep_s"]
-        for buf in (self._odom, self._odom_pose):
-            i = bisect.bisect_right([s.stamp for s in buf], t) - 1
-            if i > 0:
-                del buf[:i]
+        self.odometry.prune(self.stamps[-1] - self.conf["odom_keep_s"])
 
     def _resolve_key(self, frame: int | float) -> int | None:
         if isinstance(frame, (int, np.integer)):
@@ -599,7 +568,7 @@ class FusionEngine:
         x, P = self.backend.estimate(k), self.backend.marginal(k)
         if stamp <= self.stamps[k]:
             return from_gtsam(x), cov_body_to_map(P, x.theta())
-        delta, Q, J = self._odometry(self.stamps[k], float(stamp))
+        delta, Q, J = self.odometry.motion(self.stamps[k], float(stamp))
         if J is not None:                   # the current odometry-error estimate and its uncertainty
             ck = F.odom_state_key(k)
             delta = delta.compose(gtsam.Pose2.Expmap(J @ self.backend.estimate_point(ck)))

@@ -70,19 +70,23 @@ class Gate:
             return F.map_offset_key(key) if self.map_offset else None
         return F.gps_bias_key(key, receiver) if self.gps_bias else None
 
-    def statistic(self, kind: str, x_hat: gtsam.Pose2, P: np.ndarray, z, cov: np.ndarray,
-                  state: tuple[np.ndarray, np.ndarray] | None = None) -> float:
-        """Squared Mahalanobis distance of ``z`` against the frame estimate ``x_hat`` with tangent marginal
-        ``P [3, 3]``; ``state`` (mean [2], cov [2, 2]) of :meth:`state_key`'s variable where there is one."""
+    def innovation(self, kind: str, x_hat: gtsam.Pose2, P: np.ndarray, z, cov: np.ndarray,
+                   state: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Innovation of ``z`` against the frame estimate ``x_hat`` with tangent marginal ``P [3, 3]``, and its
+        covariance: (e [3], S [3, 3]) in ``x_hat``'s tangent (visual) or (e [2], S [2, 2]) in ENU axes (GPS);
+        ``state`` (mean [2], cov [2, 2]) of :meth:`state_key`'s variable where there is one."""
         if kind == "visual":
             if state is not None:
                 z, cov = F.shift_fix(z, cov, *state)
-            e, S = F.visual_innovation(x_hat, P, z, cov)
-        else:
-            if state is not None:
-                z, cov = np.asarray(z) - state[0], cov + state[1]
-            e, S = F.gps_innovation(x_hat, P, z, cov)
-        return F.mahalanobis2(e, S)
+            return F.visual_innovation(x_hat, P, z, cov)
+        if state is not None:
+            z, cov = np.asarray(z) - state[0], cov + state[1]
+        return F.gps_innovation(x_hat, P, z, cov)
+
+    def statistic(self, kind: str, x_hat: gtsam.Pose2, P: np.ndarray, z, cov: np.ndarray,
+                  state: tuple[np.ndarray, np.ndarray] | None = None) -> float:
+        """Squared Mahalanobis distance of :meth:`innovation`."""
+        return F.mahalanobis2(*self.innovation(kind, x_hat, P, z, cov, state))
 
     def passes(self, kind: str, d2: float) -> bool:
         """Whether a statistic passes (always, with ``<kind>.gate: false``)."""

@@ -1,4 +1,5 @@
-"""The engine's parts on their own: gate, initializer and rejection streaks, map areas, measurement log, batch."""
+"""The engine's parts on their own: gate, initializer and rejection streaks, map areas, measurement log, batch,
+odometry buffer."""
 
 import gtsam
 import numpy as np
@@ -13,6 +14,7 @@ from fusion.engine import default_conf
 from fusion.gate import Gate, Measurement
 from fusion.initializer import Initializer, Streaks, dead_reckoning, procrustes2d
 from fusion.log import MeasurementLog, read_log, write_log
+from fusion.odometry import OdometryBuffer
 from pureacl.config import merge_strict
 
 
@@ -190,3 +192,29 @@ def test_chi2_quantiles_match_scipy():
         assert chi2_cdf(chi2.ppf(0.7, dof), dof) == pytest.approx(0.7, rel=1e-12)
     with pytest.raises(ValueError):
         chi2_ppf(1.0, 3)
+
+
+# odometry buffer -----------------------------------------------------------------------------------
+def test_odometry_buffer_integrates_twist_and_rejects_late_readings():
+    buf = OdometryBuffer(default_conf["odometry"], error_states=True)
+    for i in range(11):                                   # 2 m/s straight ahead, 10 Hz
+        assert buf.add_twist(0.1 * i, 2.0, 0.0, 1e-4, 1e-6, newest_frame=None)
+    assert not buf.add_twist(0.5, 2.0, 0.0, 1e-4, 1e-6, newest_frame=None)    # older than the newest reading
+    assert not buf.add_twist(1.05, 2.0, 0.0, 1e-4, 1e-6, newest_frame=1.1)    # older than the newest frame
+    delta, cov, J = buf.motion(0.0, 1.0)
+    assert delta.x() == pytest.approx(2.0) and abs(delta.y()) < 1e-12 and abs(delta.theta()) < 1e-12
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    # the state is the reading's error (true = reading - error): d x / d scale = -distance
+    assert J is not None and J.shape == (3, 2) and J[0, 0] == pytest.approx(-2.0, rel=1e-6)
+    assert buf.held_speed(0.55) == pytest.approx(2.0)
+    buf.prune(0.75)                                       # the reading held at 0.75 s stays
+    assert buf.twist[0].stamp == pytest.approx(0.7)
+
+
+def test_odometry_buffer_pose_form_has_no_error_state_jacobian():
+    buf = OdometryBuffer(default_conf["odometry"], error_states=True)
+    assert buf.add_pose(0.0, np.array([5.0, 5.0, 0.0]), None, None)
+    assert buf.add_pose(1.0, np.array([5.0, 8.0, 0.0]), None, None)
+    assert not buf.add_pose(1.0, np.array([5.0, 8.0, 0.0]), None, None)   # stamps must increase
+    _, _, J = buf.motion(0.0, 1.0)
+    assert J is None and buf.held_speed(1.0) == pytest.approx(3.0)

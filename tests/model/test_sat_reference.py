@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from pureacl.config import ConfigError
 from pureacl.model import PureACL
 
 
@@ -24,6 +25,5 @@ def test_area_reference_is_north_up_at_an_offset(build):
     area = sat_features(model, batch)
     model.conf["embedding"]["sat_reference"] = "init"
     assert not torch.allclose(sat_features(model, batch), area)  # the prior's yaw enters only under init
-    model.conf["embedding"]["sat_reference"] = "tile"
-    with pytest.raises(ValueError, match="sat_reference"):
-        sat_features(model, batch)
+    with pytest.raises(ConfigError, match="embedding.sat_reference"):   # a mode outside the declared choices
+        PureACL({"embedding": {"sat_reference": "tile"}})
