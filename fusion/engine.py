@@ -40,19 +40,20 @@ import gtsam
 import numpy as np
 
 from pureacl.config import merge_strict
-from pureacl.geometry.covariance import cov_body_to_map
+from pureacl.geometry.covariance import G_body2map, cov_body_to_map
 from pureacl.geometry.geodesy import GeoOrigin
 
 from . import factors as F
 from .adapter import enu_from_geodetic, frame_key, from_gtsam, to_gtsam
-from .areas import MapAreas
 from .backend import Backend
 from .batch import batch_optimize, link_consistent, marginals, segment_factors
 from .conf import default_engine_conf
 from .gate import Gate, GateResult, Measurement
-from .initializer import Initializer, Streaks, dead_reckoning
+from .initializer import Divergence, Initializer, Streaks, dead_reckoning
 from .log import MeasurementLog, write_log
 from .odometry import OdometryBuffer
+from .states import ErrorStates
+from .stats import chi2_ppf
 
 __all__ = ["FusionEngine", "GateResult", "default_conf", "batch_optimize"]
 
@@ -72,12 +73,9 @@ class FusionEngine:
         self._Jc: dict[int, np.ndarray | None] = {}   # d(odometry)/d(error state) of each link (velocity form)
         st = self.conf["states"]
         self.odometry = OdometryBuffer(self.conf["odometry"], st["odometry"])
-        self._receivers = list(st["gps_receivers"]) if st["gps_bias"] else []
-        if len(self._receivers) > len(F.STATE_CHARS["gps"]):
-            raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
+        self.states = ErrorStates(self.conf)
         self._pending_gps: list[tuple[float, np.ndarray, np.ndarray]] = []
-        self.areas = MapAreas(self.conf["map_offset"])
-        self._area: dict[int, str] = {}            # map area of each frame (map_offset)
+        self.areas = self.states.areas
         self._offset_left: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}   # areas whose frames left
         self._decisions: deque[GateResult] = deque(maxlen=self.conf["max_pending_decisions"])
         self._counts: Counter = Counter()
@@ -86,7 +84,7 @@ class FusionEngine:
         self._rejected: deque[Measurement] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
         self._closed: list[tuple[int, gtsam.NonlinearFactorGraph, list[str]]] = []   # earlier segments (full)
         self._accepted_ids: set[tuple[str, int, float]] = set()   # accepted measurements (full, for re-gating)
-        self.gate = Gate(self.conf, self._mo, bool(self._receivers))
+        self.gate = Gate(self.conf, self._mo, bool(self.states.receivers))
         self.initializer = Initializer(self.conf["startup"], self.gate, self.areas)
         self._reset_segment(0)
 
@@ -108,6 +106,8 @@ class FusionEngine:
         self.backend = Backend(self.conf)
         self._buffer: list[Measurement] = []      # measurements waiting for start-up
         self._streaks = Streaks(self.conf["kidnap"])   # current rejection streaks (re-initialisation)
+        kc = self.conf["kidnap"]
+        self._divergence = Divergence(kc, chi2_ppf(kc["divergence_prob"], 3))   # accepted fixes' mean innovation
         self._graph = gtsam.NonlinearFactorGraph()
         self._graph_kinds: list[str] = []
         self._last_key = start - 1           # last frame inside the solver
@@ -181,19 +181,12 @@ class FusionEngine:
             rec["receiver"] = receiver
         self._record(rec)
         self._counts["gps_received"] += 1
-        r = self._receiver_index(receiver)
+        r = self.states.receiver_index(receiver)
         p = enu_from_geodetic(self.origin, lat, lon)
         if not self.stamps or stamp > self.stamps[-1]:
             self._pending_gps.append((stamp, p, cov, r))
             return GateResult(False, float("nan"), float("nan"), "pending", "gps", None, stamp)
         return self._attach_gps(stamp, p, cov, r)
-
-    def _receiver_index(self, receiver: str) -> int:
-        if not self._receivers:
-            return 0
-        if receiver not in self._receivers:
-            raise ValueError(f"unknown GPS receiver {receiver!r}; configured: {self._receivers} (states.gps_receivers)")
-        return self._receivers.index(receiver)
 
     def add_visual(self, frame: int | float, pose_map, cov_map, converged: bool,
                    quality: dict | None = None) -> GateResult:
@@ -229,12 +222,13 @@ class FusionEngine:
 
     # decisions -----------------------------------------------------------------------------
     def _decide(self, accepted: bool, d2: float, thr: float, reason: str, kind: str, key, stamp,
-                undo: str | None = None) -> GateResult:
-        """Record one decision; ``undo`` = the reason of an earlier rejection of the same measurement that
-        this decision replaces (a re-initialisation re-decides its streak), so each measurement counts once."""
+                undo: str | None = None, was_accepted: bool = False) -> GateResult:
+        """Record one decision; ``undo`` = the reason of an earlier decision of the same measurement that this
+        one replaces (``was_accepted``: that one accepted it; a re-initialisation re-decides the measurements
+        it starts from), so each measurement counts once."""
         r = GateResult(bool(accepted), float(d2), float(thr), reason, kind, key, float(stamp))
         if undo is not None:
-            self._counts[f"{kind}_rejected"] -= 1
+            self._counts[f"{kind}_{'accepted' if was_accepted else 'rejected'}"] -= 1
             self._counts[f"{kind}_{undo}"] -= 1
             self._counts["redecided"] += 1
         self._counts[f"{kind}_{'accepted' if accepted else 'rejected'}"] += 1
@@ -247,7 +241,8 @@ class FusionEngine:
     def _submit(self, m: Measurement) -> GateResult:
         if not self.initialized or m.key < self.seg_start:
             if m.key < self.seg_start:
-                return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, m.extra.get("decided"))
+                return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, m.extra.get("decided"),
+                                    m.extra.get("decided_accepted", False))
             self._buffer.append(m)
             self._try_initialize()
             return GateResult(False, float("nan"), float("nan"), "pending", m.kind, m.key, m.stamp)
@@ -255,14 +250,15 @@ class FusionEngine:
 
     def _process(self, m: Measurement) -> GateResult:
         """Gate one measurement against the predicted marginal of its frame, then add it."""
-        undo = m.extra.get("decided")
+        undo, was_accepted = m.extra.get("decided"), m.extra.get("decided_accepted", False)
         if m.key > self._last_key or not self.backend.alive(self.stamps[m.key]):
-            return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, undo)
-        d2, thr = self._gate_stat(m)
+            return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, undo, was_accepted)
+        e, S = self._innovation(m)
+        d2, thr = F.mahalanobis2(e, S), self.gate.threshold[m.kind]
         if not self.gate.passes(m.kind, d2):
             self._rejected.append(m)
             self._streaks.rejected(m)
-            result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp, undo)
+            result = self._decide(False, d2, thr, "gate", m.kind, m.key, m.stamp, undo, was_accepted)
             self._check_kidnap()
             return result
         self._streaks.accepted(m.kind)
@@ -272,15 +268,24 @@ class FusionEngine:
         if self._keeps_graph():
             self._accepted_ids.add((m.kind, m.key, m.stamp))
         self.backend.update(graph, gtsam.Values(), {})
-        return self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp, undo)
+        result = self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp, undo, was_accepted)
+        if m.kind != "visual":
+            self._divergence.accepted_other(m)
+        else:
+            G = G_body2map(self.backend.estimate(m.key).theta())
+            self._divergence.accepted(m, G @ e, G @ S @ G.T)
+            if self._divergence.triggered():
+                self._counts["divergence"] += 1
+                self._restart(self._divergence.measurements(), accepted=True)
+        return result
 
-    def _gate_stat(self, m: Measurement) -> tuple[float, float]:
-        """(statistic, threshold) of a measurement against its frame's current marginal (and the marginal of the
-        map offset / GPS bias it also measures)."""
+    def _innovation(self, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
+        """Innovation and its covariance (:meth:`Gate.innovation`) of a measurement against its frame's current
+        marginal (and the marginal of the map offset / GPS bias it also measures)."""
         sk = self.gate.state_key(m.kind, m.key, m.receiver)
         state = None if sk is None else (self.backend.estimate_point(sk), self.backend.marginal_key(sk))
-        d2 = self.gate.statistic(m.kind, self.backend.estimate(m.key), self.backend.marginal(m.key), m.z, m.cov, state)
-        return d2, self.gate.threshold[m.kind]
+        return self.gate.innovation(m.kind, self.backend.estimate(m.key), self.backend.marginal(m.key), m.z, m.cov,
+                                    state)
 
     def _keeps_graph(self) -> bool:
         return self.conf["store_graph"] and self.conf["mode"] == "full"
@@ -298,9 +303,8 @@ class FusionEngine:
         # threshold): a zero linearisation point loses nothing and needs no estimate of the previous states
         c = np.zeros(2) if self.conf["states"]["odometry"] else None
         prev = self.backend.estimate(key - 1)
-        if self._mo:
-            self._area[key] = self.areas.area_of(prev.compose(self._between[key][0]))
-        self._link_values(key, values, prev, c, [np.zeros(2)] * len(self._receivers))
+        self.states.place(key, prev.compose(self._between[key][0]))
+        self._link_values(key, values, prev, c, [np.zeros(2)] * len(self.states.receivers))
         self._push(graph, kinds)
         self._freeze_leaving(self.stamps[key])
         self.backend.update(graph, values, {key: self.stamps[key]})
@@ -313,30 +317,12 @@ class FusionEngine:
         graph, kinds = gtsam.NonlinearFactorGraph(), []
         delta, cov = self._between[k]
         J = self._Jc.get(k)
-        st = self.conf["states"]
         graph.add(F.odom_state_factor(k - 1, k, delta, J, cov) if J is not None
                   else F.between_factor(k - 1, k, delta, cov))
         kinds.append("odom")
-        dt = self.stamps[k] - self.stamps[k - 1]
-        if st["odometry"]:
-            graph.add(F.random_walk_factor(F.odom_state_key(k - 1), F.odom_state_key(k),
-                                           [st["scale_rw"], st["gyro_bias_rw"]], dt))
-            kinds.append("state")
-        for r in range(len(self._receivers)):
-            for f in F.gauss_markov_factors(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
-                                            st["gps_bias_sigma"], st["gps_bias_tau_s"]):
-                graph.add(f)
-                kinds.append("state")
-        if self._mo:
-            self._area.setdefault(k, self._area.get(k - 1, "all"))    # a frame never initialised: its predecessor's
-            if self._area[k] == self._area.get(k - 1):
-                rw = self.conf["map_offset"]["rw_sigma"]
-                graph.add(F.random_walk_factor(F.map_offset_key(k - 1), F.map_offset_key(k), [rw, rw], dt))
-                kinds.append("state")
-            else:                                    # entering another map area: that area's own offset
-                mean, sig = self.areas.prior(self._area[k])
-                graph.add(F.point_prior(F.map_offset_key(k), sig, mean))
-                kinds.append("state_prior")
+        g, kk = self.states.steps(k, self.stamps[k] - self.stamps[k - 1])
+        graph.push_back(g)
+        kinds += kk
         return graph, kinds
 
     def _link_values(self, k: int, values: gtsam.Values, prev: gtsam.Pose2, c: np.ndarray | None,
@@ -347,32 +333,7 @@ class FusionEngine:
         if J is not None and c is not None:
             delta = delta.compose(gtsam.Pose2.Expmap(J @ c))
         values.insert(frame_key(k), prev.compose(delta))
-        if c is not None:
-            values.insert(F.odom_state_key(k), np.asarray(c, float))
-        st = self.conf["states"]
-        a = np.exp(-(self.stamps[k] - self.stamps[k - 1]) / st["gps_bias_tau_s"])
-        for r, b in enumerate(biases):
-            values.insert(F.gps_bias_key(k, r), a * np.asarray(b, float))
-        if self._mo:          # linear in the offset: the area's prior mean is as good a point as any
-            values.insert(F.map_offset_key(k), self.areas.prior(self._area[k])[0])
-
-    def _state_priors(self, s: int, values: gtsam.Values | None = None) -> tuple[gtsam.NonlinearFactorGraph, list[str]]:
-        """Zero-mean priors on the sensor-error states of a segment's first frame (and their values)."""
-        st = self.conf["states"]
-        graph, kinds = gtsam.NonlinearFactorGraph(), []
-        keys = ([(F.odom_state_key(s), [st["scale_sigma"], st["gyro_bias_sigma"]])] if st["odometry"] else []) + [
-            (F.gps_bias_key(s, r), [st["gps_bias_sigma"]] * 2) for r in range(len(self._receivers))]
-        means = [np.zeros(2)] * len(keys)
-        if self._mo:
-            mean, sig = self.areas.prior(self._area[s])
-            keys.append((F.map_offset_key(s), sig))
-            means.append(mean)
-        for (key, sig), mean in zip(keys, means):
-            graph.add(F.point_prior(key, sig, mean))
-            kinds.append("state_prior")
-            if values is not None:
-                values.insert(key, mean)
-        return graph, kinds
+        self.states.step_values(k, self.stamps[k] - self.stamps[k - 1], values, c, biases)
 
     # map offset ----------------------------------------------------------------------------
     def map_offsets(self) -> dict[str, dict]:
@@ -384,7 +345,7 @@ class FusionEngine:
                for a, (m, P, k) in self._offset_left.items()}
         if self.initialized:
             for k in range(self._last_key, self.seg_start - 1, -1):
-                a = self._area.get(k)
+                a = self.states.area.get(k)
                 if a is None or not self.backend.alive(self.stamps[k]) or (a in out and out[a]["frame"] >= k):
                     continue
                 mk = F.map_offset_key(k)
@@ -413,9 +374,10 @@ class FusionEngine:
             k = self._freeze_next
             if self.conf["keep_trajectory"]:
                 self._frozen[k] = from_gtsam(self.backend.estimate(k))
-            if self._mo and self._area.get(k) != self._area.get(k + 1, self._area.get(k)):
+            if self.states.leaves_area(k):
                 mk = F.map_offset_key(k)       # the last frame of an area visit leaves: keep its offset
-                self._offset_left[self._area[k]] = (self.backend.estimate_point(mk), self.backend.marginal_key(mk), k)
+                est = (self.backend.estimate_point(mk), self.backend.marginal_key(mk), k)
+                self._offset_left[self.states.area[k]] = est
             self._freeze_next += 1
 
     def _prune_between(self) -> None:
@@ -472,13 +434,12 @@ class FusionEngine:
     def _start(self, T_dr2map: gtsam.Pose2, cov_body: np.ndarray, dr) -> None:
         """Insert the dead-reckoned frames, a start-up prior, then gate the buffered measurements."""
         s = self.seg_start
-        if self._mo:
-            for k in range(s, len(self.stamps)):
-                self._area[k] = self.areas.area_of(T_dr2map.compose(dr[k - s]))
+        for k in range(s, len(self.stamps)):
+            self.states.place(k, T_dr2map.compose(dr[k - s]))
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         graph.add(F.prior_factor(s, T_dr2map, cov_body))
         kinds = ["startup"]
-        g, kk = self._state_priors(s, values)
+        g, kk = self.states.priors(s, values)
         graph.push_back(g)
         kinds += kk
         for k in range(s, len(self.stamps)):
@@ -487,8 +448,8 @@ class FusionEngine:
                 g, kk = self._link_factors(k)
                 graph.push_back(g)
                 kinds += kk
-                for key in _state_keys(self, k):
-                    values.insert(key, self._state_value(key, k))
+                for key in self.states.keys(k):
+                    values.insert(key, self.states.value(key, k))
         self._push(graph, kinds)
         self.backend.update(graph, values, {k: self.stamps[k] for k in range(s, len(self.stamps))})
         self._last_key = len(self.stamps) - 1
@@ -496,11 +457,14 @@ class FusionEngine:
         self._counts["initializations"] += 1
         self._freeze_marginalised(values)
         buffered, self._buffer = sorted(self._buffer, key=lambda m: (m.key, m.kind, m.stamp)), []
-        backend = self.backend
+        backend, divergence = self.backend, self._divergence
+        divergence.window_paused = True      # the fixes it starts from do not re-trigger it
         for m in buffered:
             # a re-initialisation triggered by one of these (kidnap) starts a new segment: the rest are
             # decided against that one (too_late when older than it), never against a discarded solver
             self._process(m) if self.backend is backend else self._submit(m)
+        divergence.window_paused = False
+        divergence.clear()
 
     def _freeze_marginalised(self, values: gtsam.Values) -> None:
         """Fixed lag: a segment that starts late (start-up or re-initialisation long after its first frame)
@@ -515,21 +479,25 @@ class FusionEngine:
             self._freeze_next += 1
 
     def _check_kidnap(self) -> None:
-        if not self._streaks.triggered():
-            return
+        if self._streaks.triggered():
+            self._restart(self._streaks.measurements(), accepted=False)
+
+    def _restart(self, measurements: list[Measurement], accepted: bool) -> None:
+        """Re-initialise from ``measurements`` (a rejection streak, or the accepted fixes that disagree): a new
+        segment from the oldest one's frame, started from them as at start-up. Each is decided again, and its
+        earlier decision is taken back from the counters."""
         self._counts["reinit"] += 1
-        r = self._streaks.measurements()
-        r = [m for m in r if all(k in self._between for k in range(m.key + 1, len(self.stamps)))]
+        r = [m for m in measurements if all(k in self._between for k in range(m.key + 1, len(self.stamps)))]
         if not r:
             return
         start = min(m.key for m in r)
         self._freeze_all()
         for k in range(start, len(self.stamps)):
             self._frozen.pop(k, None)
-        buffer = list(r)
         self._reset_segment(start)
-        self._buffer = [Measurement(m.kind, m.key, m.stamp, m.z, m.cov, m.reason, {**m.extra, "decided": "gate"})
-                        for m in buffer]
+        self._buffer = [Measurement(m.kind, m.key, m.stamp, m.z, m.cov, m.reason,
+                                    {**m.extra, "decided": m.reason if accepted else "gate",
+                                     "decided_accepted": accepted}) for m in r]
         self._try_initialize()
 
     def _freeze_all(self) -> None:
@@ -687,27 +655,15 @@ class FusionEngine:
             else:
                 p = values.atPose2(frame_key(k - 1)).compose(self._between[k][0])
             values.insert(frame_key(k), p)
-            for key in _state_keys(self, k):
-                values.insert(key, self._state_value(key, k))
+            for key in self.states.keys(k):
+                values.insert(key, self.states.value(key, k))
         return values
-
-    def _state_value(self, key: int, k: int) -> np.ndarray:
-        """Initial value of a sensor-error / map-offset state of frame k (the area's prior mean for M)."""
-        if self._mo and key == F.map_offset_key(k):
-            return self.areas.prior(self._area.get(k, "all"))[0]
-        return np.zeros(2)
 
     def _consistent_junctions(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values,
                               junctions: list[int]) -> list[int]:
         """Segment starts whose odometry link agrees with the separately smoothed segments (chi-square gate)."""
         marg, thr = marginals(graph, values), self.gate.threshold["link"]
         return [k for k in junctions if link_consistent(marg, values, k, *self._between[k], thr)]
-
-
-def _state_keys(eng: FusionEngine, k: int) -> list[int]:
-    """Keys of frame k's sensor-error states (odometry error, GPS bias per receiver)."""
-    return ([F.odom_state_key(k)] if eng.conf["states"]["odometry"] else []) + [
-        F.gps_bias_key(k, r) for r in range(len(eng._receivers))] + ([F.map_offset_key(k)] if eng._mo else [])
 
 
 def _zlist(z) -> list[float]:

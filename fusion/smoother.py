@@ -116,7 +116,7 @@ def smooth_log(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
     info = {"frames": len(keys), "factors": int(graph.size()), "readmitted": int(readmitted),
             "online_stats": eng.stats()}
     if eng._mo:                # the smoothed map offset of each area, at its last frame
-        last = {a: k for k, a in sorted(eng._area.items())}
+        last = {a: k for k, a in sorted(eng.states.area.items())}
         info["map_offsets"] = {a: values.atPoint2(F.map_offset_key(k)).tolist() for a, k in last.items()
                                if values.exists(F.map_offset_key(k))}
     if marginals:

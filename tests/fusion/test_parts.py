@@ -1,5 +1,5 @@
 """The engine's parts on their own: gate, initializer and rejection streaks, map areas, measurement log, batch,
-odometry buffer."""
+odometry buffer, error states."""
 
 import gtsam
 import numpy as np
@@ -15,6 +15,7 @@ from fusion.gate import Gate, Measurement
 from fusion.initializer import Initializer, Streaks, dead_reckoning, procrustes2d
 from fusion.log import MeasurementLog, read_log, write_log
 from fusion.odometry import OdometryBuffer
+from fusion.states import ErrorStates
 from pureacl.config import merge_strict
 
 
@@ -218,3 +219,24 @@ def test_odometry_buffer_pose_form_has_no_error_state_jacobian():
     assert not buf.add_pose(1.0, np.array([5.0, 8.0, 0.0]), None, None)   # stamps must increase
     _, _, J = buf.motion(0.0, 1.0)
     assert J is None and buf.held_speed(1.0) == pytest.approx(3.0)
+
+
+# error states ----------------------------------------------------------------------------------------
+def test_error_states_keys_priors_and_steps_follow_the_config():
+    st = ErrorStates(_conf(states={"gps_receivers": ["a", "b"]}, map_offset={"enabled": True, "area_m": 100.0}))
+    assert st.keys(3) == [F.odom_state_key(3), F.gps_bias_key(3, 0), F.gps_bias_key(3, 1), F.map_offset_key(3)]
+    assert st.receiver_index("b") == 1
+    with pytest.raises(ValueError, match="unknown GPS receiver"):
+        st.receiver_index("c")
+    st.place(0, gtsam.Pose2(10.0, 10.0, 0.0))
+    values = gtsam.Values()
+    graph, kinds = st.priors(0, values)
+    assert kinds == ["state_prior"] * 4 and values.size() == 4 and graph.size() == 4
+    st.place(1, gtsam.Pose2(20.0, 10.0, 0.0))          # same 100-m area: the offset walks
+    _, kinds = st.steps(1, 0.1)
+    assert kinds.count("state") == 1 + 2 * 2 + 1 and "state_prior" not in kinds   # C walk, 2 GM steps (2 each), M walk
+    st.place(2, gtsam.Pose2(150.0, 10.0, 0.0))         # another area: a fresh prior on M
+    _, kinds = st.steps(2, 0.1)
+    assert kinds[-1] == "state_prior" and st.leaves_area(1)
+    plain = ErrorStates(_conf(states={"odometry": False, "gps_bias": False}))
+    assert plain.keys(5) == [] and plain.receiver_index("anything") == 0 and plain.steps(1, 0.1)[1] == []
