@@ -29,6 +29,7 @@ POLICIES: dict[str, dict] = {
     "weight 1/p": {"visual": {"inlier": {"weight": True}}},
     "weight 1/p + min_prob 0.2": {"visual": {"inlier": {"weight": True, "min_prob": 0.2}}},
     "cauchy kernel": {"visual": {"kernel": "cauchy"}},
+    "gate only, no divergence re-init": {"kidnap": {"divergence_window": 0}},
 }
 
 
@@ -59,6 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
                       "nees_online": res.stats["nees_mean"]["fused_online"],
                       "nees_offline": res.stats["nees_mean"]["fused_offline"],
                       "visual_accepted": on.get("visual_accepted"), "visual_rejected": on.get("visual_rejected"),
+                      "reinit": on.get("reinit", 0), "divergence": on.get("divergence", 0),
                       **res.stats["visual_wrong_accepted"]}
         print(name, json.dumps(rows[name]))
     report = {"dataset": args.dataset, "weights": args.weights, "fixes": len(visual),

@@ -23,7 +23,7 @@ import numpy as np
 from ..geometry import mercator_mpp
 from . import primitives as P
 from . import seasons as S
-from .generate import DriveSpec, TownAssets, town_seed
+from .assets import DriveSpec, TownAssets, town_seed
 from .motion import Trajectory, route_polyline, speed_profile
 from .photo import PLACES, PhotoRaster, drivable, read_photo, to_town_grid
 from .raycast import GroundRenderer, RenderOutput
