@@ -11,7 +11,8 @@ from ..data.ford import FordCrossView
 from ..data.kitti import KittiCrossView
 from ..data.sample import collate
 from ..geometry import pose_errors
-from .api import load_model, localize, read_checkpoint, training_data
+from .api import load_model, read_checkpoint, training_data
+from .frame import FixedPatch, FrameLocalizer, images_from_sample, rig_from_sample
 from .plotting import plot_confidence
 
 
@@ -55,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
     ds = reader(args.dataset, args.split, _dataset_conf(args, reader))
     sample = ds[args.index]
     b = collate([sample])
-    res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
-                   b["T_init"], diagnostics=True)
+    # the one frame localizer, on the sample's own cameras and satellite patch (cut by the loader)
+    frame = FrameLocalizer(model, rig_from_sample(sample), FixedPatch(sample["sat_image"], sample["sat_camera"]))
+    fix = frame.localize(images_from_sample(sample), b["T_init"].data[0].double().numpy(), diagnostics=True)
+    res = fix.result
     T_gt = b["T_gt"]
     err, err0 = pose_errors(res.pose, T_gt), pose_errors(b["T_init"], T_gt)
     std = res.cov_body[0].diagonal().clamp(min=0).sqrt()

@@ -105,10 +105,39 @@ class SatellitePatches:
         return self.tiles.patch(float(lat), float(lon), self.size_px, self.mpp, origin=self.origin)
 
 
+class FixedPatch:
+    """One known satellite patch (a dataset sample's: ``sat_image`` [3, S, S] in [0, 1] and its OrthoCamera),
+    given for every prior: the patch source of ``pureacl localize``, whose loader already cut it around
+    the sample's prior with the one resampler (:func:`pureacl.data.sample.resample_rgb`)."""
+
+    def __init__(self, sat_image: torch.Tensor, sat_camera: OrthoCamera):
+        self.image = (sat_image.detach().float().clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+        self.camera = sat_camera
+
+    def patch(self, e: float, n: float) -> tuple[np.ndarray, OrthoCamera]:
+        return self.image, self.camera
+
+
+def rig_from_sample(sample: Mapping[str, Any]) -> CameraRig:
+    """The :class:`CameraRig` of a dataset sample (``cameras`` [N], ``T_cam2body`` [N], ``camera_names``)."""
+    names = list(sample["camera_names"])
+    K, size = sample["cameras"].K(), sample["cameras"].size
+    T = sample["T_cam2body"].matrix()
+    return CameraRig(names, {n: K[i].double().numpy() for i, n in enumerate(names)},
+                     {n: (int(size[i, 0]), int(size[i, 1])) for i, n in enumerate(names)},
+                     {n: T[i].double().numpy() for i, n in enumerate(names)})
+
+
+def images_from_sample(sample: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """A sample's ``images`` [N, 3, H, W] in [0, 1] as camera name -> uint8 RGB [H, W, 3]."""
+    ims = (sample["images"].detach().float().clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1)
+    return {n: ims[i].numpy() for i, n in enumerate(sample["camera_names"])}
+
+
 class FrameLocalizer:
     """PureACL on one camera set, from a prior pose, against a satellite patch cut around it."""
 
-    def __init__(self, model: PureACL, rig: CameraRig, patches: SatellitePatches, device: str = "cpu"):
+    def __init__(self, model: PureACL, rig: CameraRig, patches: SatellitePatches | FixedPatch, device: str = "cpu"):
         self.device = torch.device(device)
         self.model, self.rig, self.patches = model.eval().to(self.device), rig, patches
         self.cameras = rig.cameras().to(self.device)

@@ -36,3 +36,38 @@ def test_localize_cli_writes_png_and_json(tmp_path, capsys):
     summary = json.loads((out / "localize_kitti_000000.json").read_text())
     assert torch.tensor(summary["cov_map"]).shape == (3, 3) and summary["quality"]["num_points"] > 0
     assert summary["quality"]["iterations"] <= 3 and summary["initial"][:2] == [0.0, 0.0]
+
+
+def test_localize_goes_through_the_frame_localizer_with_the_samples_patch(tmp_path):
+    """`pureacl localize`'s path (the one frame localizer on a dataset sample) gives the direct model call's pose,
+    to the uint8 quantisation of the satellite patch."""
+    from pureacl.data.kitti import KittiCrossView
+    from pureacl.data.sample import collate
+    from pureacl.model import FrameLocalizer, localize
+    from pureacl.model.frame import FixedPatch, images_from_sample, rig_from_sample
+
+    W, H = 320, 96
+    K = [[160.0, 0, 159.5], [0, 160.0, 47.5], [0, 0, 1]]
+    rng = np.random.default_rng(1)
+    with KittiLayoutWriter(tmp_path / "kitti", "2011_09_26", "2011_09_26_drive_0001_sync", K, (W, H),
+                           camera_extrinsics(0.0, 1.65), 1.65) as w:
+        oxts = [49.0, 8.4, 110.0, 0, 0, 0.3] + [0.0] * 17 + [0.1, 0.1, 4, 10, 5, 5, 6]
+        w.add_frame(0, rng.integers(0, 255, (H, W, 3), dtype=np.uint8), oxts, 1.3e9,
+                    rng.integers(0, 255, (512, 512, 3), dtype=np.uint8))
+    write_split(tmp_path / "kitti", "test", ["2011_09_26/2011_09_26_drive_0001_sync/0000000000.png"])
+    sample = KittiCrossView(tmp_path / "kitti", "test", {"seed": 0})[0]
+    rig = rig_from_sample(sample)
+    assert rig.names == sample["camera_names"] and rig.size[rig.names[0]] == (W, H)
+    assert np.allclose(rig.K[rig.names[0]], K)
+    ims = images_from_sample(sample)
+    assert ims[rig.names[0]].dtype == np.uint8 and ims[rig.names[0]].shape == (H, W, 3)
+    torch.manual_seed(0)
+    model = PureACL({"backbone": {"encoder_channels": [8, 8, 16, 16]}, "optimizer": {"iterations": 2}}).eval()
+    fix = FrameLocalizer(model, rig, FixedPatch(sample["sat_image"], sample["sat_camera"])).localize(
+        ims, sample["T_init"].data.double().numpy())
+    b = collate([sample])
+    with torch.inference_mode():
+        ref = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
+                       b["T_init"])
+    assert np.allclose(fix.pose, ref.pose.data[0].double().numpy(), atol=5e-3)
+    assert np.allclose(fix.cov_map, ref.cov_map[0].double().numpy(), rtol=0.05, atol=1e-6)
