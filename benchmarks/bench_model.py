@@ -144,13 +144,24 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
             out["whole frame with the basin search"] = best_of(
                 lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
                                  b["sat_camera"], b["T_init"]), repeats)
+            if model.prior_free_satellite:   # one patch's features reused by later priors (FrameLocalizer)
+                levels = model.satellite_levels(sat_image, sat_cam, T_init)
+                out["whole frame with the basin search, satellite features reused"] = best_of(
+                    lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
+                                     b["sat_camera"], b["T_init"], sat_levels=levels), repeats)
         finally:
             basin["enabled"] = enabled
+        if model.prior_free_satellite:
+            out["whole frame (localize), satellite features reused"] = best_of(
+                lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
+                                 b["sat_camera"], b["T_init"], sat_levels=levels), repeats)
     return out
 
 
 # stable JSON keys of `--json`: row-name prefix -> key
-JSON_KEYS = {"whole frame (localize": "frame_ms", "LM 3 x": "lm_ms", "features (SAFCE": "features_ms",
+JSON_KEYS = {"whole frame (localize), satellite features reused": "frame_reuse_ms",
+             "whole frame with the basin search, satellite features reused": "frame_basin_reuse_ms",
+             "whole frame (localize": "frame_ms", "LM 3 x": "lm_ms", "features (SAFCE": "features_ms",
              "features, satellite": "sat_features_ms", "keypoints + fusion": "keypoints_ms",
              "basin search": "basin_ms", "whole frame with the basin": "frame_basin_ms",
              "PyTorch path: LM": "lm_torch_ms", "PyTorch path: basin": "basin_torch_ms"}

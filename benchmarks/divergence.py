@@ -6,7 +6,8 @@ A 60-s synthetic drive (``fusion.synthetic``, seed 4). Until ``--switch`` second
 east of the truth with a 5-cm sigma, so the engine converges there, confidently; then they are unbiased with
 a ``--sigma`` m sigma. Each later fix passes the gate, so no rejection streak fires; the divergence test
 (``kidnap.divergence_*``) re-initialises from them. Reported: the online position error at several times
-after the switch, with the test on (default config) and off (``kidnap.divergence_window=0``).
+after the switch, with the test on (the default, or ``--window`` s / ``--prob``) and off
+(``kidnap.divergence_window_s=0``).
 """
 
 from __future__ import annotations
@@ -57,14 +58,17 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--shift", type=float, default=2.5)
     ap.add_argument("--sigma", type=float, default=1.0)
     ap.add_argument("--switch", type=float, default=20.0)
+    ap.add_argument("--window", type=float, default=None, help="kidnap.divergence_window_s of the 'on' run")
+    ap.add_argument("--prob", type=float, default=None, help="kidnap.divergence_prob of the 'on' run")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         drive = read_drive(write_synthetic_drive(Path(tmp), conf={"duration_s": 60.0, "seed": 4}))
     vis = _fixes(drive, args.shift, args.sigma, args.switch)
+    on = {k: v for k, v in (("divergence_window_s", args.window), ("divergence_prob", args.prob)) if v is not None}
     out = {"shift_m": args.shift, "sigma_m": args.sigma, "switch_s": args.switch,
-           "divergence_on": run(drive, vis, {}, args.switch),
-           "divergence_off": run(drive, vis, {"kidnap": {"divergence_window": 0}}, args.switch)}
+           "divergence_on": run(drive, vis, {"kidnap": on}, args.switch),
+           "divergence_off": run(drive, vis, {"kidnap": {"divergence_window_s": 0.0}}, args.switch)}
     print(json.dumps(out, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")

@@ -128,16 +128,18 @@ class Divergence:
     """Persistent disagreement of *accepted* PureACL fixes with the estimate (``kidnap.divergence_*``).
 
     A fix passes the gate when its innovation is within the gate's sigmas, so an estimate that is confidently
-    wrong by a little less than that (after a run of tight but wrong fixes, a wrong basin, an overconfident
-    odometry) takes the next good fixes one by one and follows them slowly. Each fix's innovation ``e_i`` [3]
-    with covariance ``S_i`` is kept in map axes; once ``window`` of them span ``min_time_s``, the mean
-    innovation is tested: ``N ebar^T Sbar^-1 ebar`` against chi-square(3) at ``divergence_prob``. A consistent
-    estimate has white innovations, so scatter does not trip it; a common offset does.
+    wrong by a little less than that (after a run of tight but wrong fixes, an overconfident odometry) takes
+    the next good fixes one by one and follows them slowly. The innovations ``e_i`` [3] and covariances
+    ``S_i`` (map axes) of the fixes accepted in the last ``divergence_window_s`` seconds are kept; with at least
+    ``divergence_min_fixes`` of them, their mean is tested: ``N ebar^T Sbar^-1 ebar`` against chi-square(3)
+    at ``divergence_prob``. White innovations (a consistent estimate, independent fix errors) do not trip
+    it; a common offset does, and so do fix errors that are correlated in time (see docs/RESULTS.md: why
+    it is off by default). ``divergence_window_s: 0`` turns it off.
     """
 
     def __init__(self, conf: dict, threshold: float):
-        self.window = int(conf["divergence_window"])
-        self.min_time_s = float(conf["divergence_min_time_s"])
+        self.window_s = float(conf["divergence_window_s"])
+        self.min_fixes = int(conf["divergence_min_fixes"])
         self.threshold = threshold
         self.recent: list[tuple[Measurement, np.ndarray, np.ndarray]] = []
         self.others: list[Measurement] = []    # accepted GPS fixes of the window's frames (a restart keeps them)
@@ -145,37 +147,34 @@ class Divergence:
 
     @property
     def enabled(self) -> bool:
-        return self.window > 0
+        return self.window_s > 0
 
     def accepted(self, m: Measurement, e_map: np.ndarray, S_map: np.ndarray) -> None:
         """An accepted PureACL fix with its innovation [3] and covariance [3, 3] in map axes."""
-        if self.enabled and not self.window_paused:
-            self.recent = [*self.recent[1 - self.window:], (m, e_map, S_map)] if self.window > 1 else \
-                [(m, e_map, S_map)]
-            first = self.recent[0][0].key
-            self.others = [o for o in self.others if o.key >= first]
-
-    def clear(self) -> None:
-        self.recent, self.others = [], []
+        if not self.enabled or self.window_paused:
+            return
+        self.recent = [r for r in self.recent if r[0].stamp > m.stamp - self.window_s] + [(m, e_map, S_map)]
+        first = self.recent[0][0].key
+        self.others = [o for o in self.others if o.key >= first]
 
     def accepted_other(self, m: Measurement) -> None:
         """An accepted GPS fix: kept while its frame is inside the window."""
         if self.enabled and self.recent and not self.window_paused:
             self.others.append(m)
 
+    def clear(self) -> None:
+        self.recent, self.others = [], []
+
     def statistic(self) -> float:
-        """``N ebar^T Sbar^-1 ebar`` of the window (0 while it is not full)."""
-        if not self.enabled or len(self.recent) < self.window:
+        """``N ebar^T Sbar^-1 ebar`` of the window (0 with fewer than ``min_fixes``)."""
+        if not self.enabled or len(self.recent) < self.min_fixes:
             return 0.0
         e = np.mean([r[1] for r in self.recent], 0)
         S = np.mean([r[2] for r in self.recent], 0)
         return float(len(self.recent) * e @ np.linalg.solve(S, e))
 
     def triggered(self) -> bool:
-        if not self.enabled or len(self.recent) < self.window:
-            return False
-        span = self.recent[-1][0].stamp - self.recent[0][0].stamp
-        return span >= self.min_time_s and self.statistic() > self.threshold
+        return self.statistic() > self.threshold
 
     def measurements(self) -> list[Measurement]:
         """The window's PureACL fixes, then the GPS fixes accepted on its frames."""

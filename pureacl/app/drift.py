@@ -29,6 +29,9 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--visual", choices=["simulated", "model"], default="simulated",
                         help="simulated PureACL results, or the real model (needs pureacl.model)")
     parser.add_argument("--weights", default=None, help="--visual model: checkpoint (default: shipped weights)")
+    parser.add_argument("--sat-reuse-m", type=float, default=0.0,
+                        help="--visual model: reuse a satellite patch's features for priors this close "
+                             "(weights with a prior-free satellite branch, embedding.sat_reference=none)")
     parser.add_argument("--init", choices=["closed_loop", "perturbed"], default="closed_loop",
                         help="--visual model: start PureACL from the engine's prediction as the service does "
                              "(default), or from the truth perturbed by +-5 m / +-10 deg (the paper's protocol)")
@@ -69,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if args.visual == "model":  # optional: needs pureacl.model and the drive's frames
         from .model_visual import closed_loop_localizer, model_visual
 
-        mconf = {"weights": args.weights, "every": conf["visual"]["every"]}
+        mconf = {"weights": args.weights, "every": conf["visual"]["every"], "sat_reuse_m": args.sat_reuse_m}
         if args.init == "closed_loop":
             closed_loop = closed_loop_localizer(drive, mconf)
         else:

@@ -36,6 +36,8 @@ log = logging.getLogger(__name__)
 
 model_conf: dict = {"weights": None, "every": 1, "init": "closed_loop", "init_range": [5.0, 5.0, 10.0],
                     "sat_size": None, "sat_mpp": None,  # None: the weights' training patch (native_patch)
+                    # > 0 with a prior-free satellite branch: one patch's features for priors this close
+                    "sat_reuse_m": 0.0,
                     "seed": 3}
 INITS = ("closed_loop", "perturbed")
 
@@ -56,7 +58,7 @@ def drive_localizer(drive: Drive, conf: dict) -> FrameLocalizer:
     root = drive.path.parents[1]
     tiles = TileSource(root / drive.meta["tiles"]["folder"], int(drive.meta["tiles"]["zoom"]))
     return FrameLocalizer.from_checkpoint(conf["weights"], drive_rig(drive), tiles, drive.origin,
-                                          conf["sat_size"], conf["sat_mpp"])
+                                          conf["sat_size"], conf["sat_mpp"], sat_reuse_m=conf.get("sat_reuse_m", 0.0))
 
 
 def _frames(drive: Drive) -> dict[int, list[str]]:

@@ -36,6 +36,9 @@ class KittiConf:
     # True: add ``ground_mask`` int8 [1, H, W] from ROOT/masks/<date>/<drive>/<frame>.png (simulator:
     # 1 ground plane, 0 sky or object; -1 everywhere when a frame has no mask file)
     masks: bool = False
+    # evaluation of a reused satellite patch (pureacl.model.FrameLocalizer sat_reuse_m): the patch is cut
+    # around a point this many metres from the prior, in a direction drawn per index; 0: around the prior
+    patch_offset_m: float = 0.0
 
 
 @dataclass

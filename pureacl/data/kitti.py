@@ -24,7 +24,7 @@ from __future__ import annotations
 import calendar
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from functools import lru_cache
 from pathlib import Path
@@ -386,15 +386,21 @@ class KittiCrossView(Dataset):
                                                   image.shape[-2:])[None]
         return out
 
-    def _satellite(self, e: SplitEntry, lat: float, T_gt: Pose2) -> dict:
+    def _satellite(self, e: SplitEntry, lat: float, T_gt: Pose2, idx: int) -> dict:
         tile = read_rgb_uint8(self.satmap_path(e))
         mpp = mercator_mpp(lat, self.conf["sat_zoom"], self.conf["sat_scale"])
         t_gt = T_gt.t.double()
         tile_cam = OrthoCamera.centred(tile.shape[1], tile.shape[0], mpp, float(t_gt[0]), float(t_gt[1]),
                                        dtype=torch.float64)
-        check_patch_fits(tile_cam, t_gt, self.conf["sat_size"], self.conf["sat_mpp"], self.ranges,
+        r = float(self.conf["patch_offset_m"])
+        centre = (0.0, 0.0)
+        if r > 0:     # a patch reused from an earlier prior: centred r metres away (direction per index)
+            a = np.random.default_rng([int(self.conf["seed"] or 0), 77, idx]).uniform(-np.pi, np.pi)
+            centre = (r * math.cos(a), r * math.sin(a))
+        ranges = replace(self.ranges, lateral=self.ranges.max_radius + r, longitudinal=0.0) if r > 0 else self.ranges
+        check_patch_fits(tile_cam, t_gt, self.conf["sat_size"], self.conf["sat_mpp"], ranges,
                          where=str(self.satmap_path(e)))
-        sat_image, sat_camera = cut_patch(tile, tile_cam, self.conf["sat_size"], self.conf["sat_mpp"])
+        sat_image, sat_camera = cut_patch(tile, tile_cam, self.conf["sat_size"], self.conf["sat_mpp"], centre)
         return {"sat_image": sat_image, "sat_camera": sat_camera}
 
     def __getitem__(self, idx: int) -> dict:
@@ -405,7 +411,7 @@ class KittiCrossView(Dataset):
         origin, T_init, T_gt = local_frame(oxts[0], oxts[1], oxts[2], oxts[5], offsets, self.ranges)
         sample = self._ground(e, drv)
         if self.conf["require_satellite"]:
-            sample.update(self._satellite(e, oxts[0], T_gt))
+            sample.update(self._satellite(e, oxts[0], T_gt, idx))
         stamps = drv.image_stamps()
         sample.update({
             "T_init": T_init.to(torch.float32),

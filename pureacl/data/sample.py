@@ -142,16 +142,18 @@ def resample_rgb(src: np.ndarray, map_x: np.ndarray, map_y: np.ndarray, decimati
 
 
 def cut_patch(tile_rgb: np.ndarray, tile_camera: OrthoCamera, patch_size: int,
-              patch_mpp: float) -> tuple[torch.Tensor, OrthoCamera]:
-    """Resample a north-up patch centred on the map origin (0, 0) out of a tile.
+              patch_mpp: float, centre: tuple[float, float] = (0.0, 0.0)) -> tuple[torch.Tensor, OrthoCamera]:
+    """Resample a north-up patch centred on ``centre`` (E, N) of the map frame (default its origin) out of a
+    tile.
 
     Args:
         tile_rgb: [H, W, 3] uint8 tile; tile_camera: [] its camera in the sample's map frame.
         patch_size: S pixels; patch_mpp: metres per pixel of the patch.
     Returns:
-        sat_image [3, S, S] float in [0, 1] and its camera (centre pixel images (0, 0)).
+        sat_image [3, S, S] float in [0, 1] and its camera (centre pixel images ``centre``).
     """
-    patch_cam = OrthoCamera.centred(patch_size, patch_size, patch_mpp, 0.0, 0.0, dtype=torch.float64)
+    patch_cam = OrthoCamera.centred(patch_size, patch_size, patch_mpp, float(centre[0]), float(centre[1]),
+                                    dtype=torch.float64)
     tile_cam = tile_camera.to(torch.float64)
     # the map is affine between the two north-up cameras: uv_tile = scale * uv_patch + b
     scale = patch_mpp / float(tile_cam.mpp)

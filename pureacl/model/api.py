@@ -57,13 +57,16 @@ def diagnostics_of(pred: dict[str, Any], B: int, N: int) -> dict[str, Any]:
 
 @torch.inference_mode()
 def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: Pose3, sat_image: torch.Tensor,
-             sat_camera: OrthoCamera, T_init: Pose2, diagnostics: bool = False) -> LocalizationResult:
+             sat_camera: OrthoCamera, T_init: Pose2, diagnostics: bool = False,
+             sat_levels: list | None = None) -> LocalizationResult:
     """Localize ground views against a satellite patch (inference mode, early stopping).
 
     Args:
         images: [B, N, 3, H, W] (or one sample [N, 3, H, W]) in [0, 1]; cameras: Camera [B, N]
             (or [N]); T_cam2body: Pose3 [B, N] (or [N]); sat_image: [B, 3, S, S] (or [3, S, S]);
             sat_camera: OrthoCamera [B] (or []); T_init: Pose2 [B] (or []).
+        sat_levels: the patch's :meth:`PureACL.satellite_levels`, computed once for an earlier prior and
+            reused (only with a prior-free satellite branch, :attr:`PureACL.prior_free_satellite`).
     Returns:
         :class:`LocalizationResult` with a leading batch dimension B (1 for one sample).
     """
@@ -74,8 +77,11 @@ def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: 
     was_training = model.training
     model.eval()
     try:
-        pred = model({"images": images, "cameras": cameras, "T_cam2body": T_cam2body, "sat_image": sat_image,
-                      "sat_camera": sat_camera, "T_init": T_init})
+        batch = {"images": images, "cameras": cameras, "T_cam2body": T_cam2body, "sat_image": sat_image,
+                 "sat_camera": sat_camera, "T_init": T_init}
+        if sat_levels is not None:
+            batch["sat_levels"] = sat_levels
+        pred = model(batch)
     finally:
         model.train(was_training)
     diag = diagnostics_of(pred, images.shape[0], images.shape[1]) if diagnostics else None

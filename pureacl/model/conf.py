@@ -38,10 +38,11 @@ class EmbeddingConf:
     max_distance: float = 200.0
     sat_height: float = -1.0
     no_ground_value: float = 0.0
-    # satellite embedding relative to T_init (trained design) or, as a diagnostic of a per-area feature cache,
-    # to a north-up reference sat_reference_offset_m (E, N) from T_init ("area"; docs/BENCHMARKS.md
-    # "LM and frame speed, round 2")
-    sat_reference: Literal["init", "area"] = "init"
+    # satellite embedding relative to T_init (trained design); as a diagnostic of a per-area feature cache, to
+    # a north-up reference sat_reference_offset_m (E, N) from T_init ("area"; docs/BENCHMARKS.md "LM and frame
+    # speed, round 2"); or none (zeros in its channels: the satellite features depend on the patch alone, so
+    # one patch's features serve every prior inside it; needs weights trained so)
+    sat_reference: Literal["init", "area", "none"] = "init"
     sat_reference_offset_m: list[float] = _list(0.0, 0.0)
 
 

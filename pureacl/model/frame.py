@@ -137,22 +137,29 @@ def images_from_sample(sample: Mapping[str, Any]) -> dict[str, np.ndarray]:
 class FrameLocalizer:
     """PureACL on one camera set, from a prior pose, against a satellite patch cut around it."""
 
-    def __init__(self, model: PureACL, rig: CameraRig, patches: SatellitePatches | FixedPatch, device: str = "cpu"):
+    def __init__(self, model: PureACL, rig: CameraRig, patches: SatellitePatches | FixedPatch, device: str = "cpu",
+                 sat_reuse_m: float = 0.0):
+        """``sat_reuse_m`` > 0 with a prior-free satellite branch (:attr:`PureACL.prior_free_satellite`): the
+        satellite patch and its features are computed once and reused for every prior within that many
+        metres of the patch centre (the U-Net's satellite pass then runs once per that stretch of road)."""
         self.device = torch.device(device)
         self.model, self.rig, self.patches = model.eval().to(self.device), rig, patches
         self.cameras = rig.cameras().to(self.device)
         self.T_cam2body = rig.extrinsics().to(self.device)
+        self.sat_reuse_m = float(sat_reuse_m) if model.prior_free_satellite else 0.0
+        self._sat: tuple[float, float, torch.Tensor, OrthoCamera, list] | None = None   # centre, patch, levels
+        self.sat_passes = 0    # satellite U-Net passes (the rest reused a patch)
 
     @classmethod
     def from_checkpoint(cls, checkpoint: str | Path | None, rig: CameraRig, tiles: TileMap, origin: GeoOrigin,
                         sat_size: int | None = None, sat_mpp: float | None = None, device: str = "cpu",
-                        patch_step: float = 0.0) -> FrameLocalizer:
+                        patch_step: float = 0.0, sat_reuse_m: float = 0.0) -> FrameLocalizer:
         """The checkpoint (None: the shipped weights for the rig's camera count) with patches cut
         at its training resolution unless ``sat_size``/``sat_mpp`` say otherwise."""
         kind = rig_for(len(rig.names))
         size, mpp = patch_for(checkpoint, kind, sat_size, sat_mpp)
         return cls(load_model(checkpoint, rig=kind), rig, SatellitePatches(tiles, origin, size, mpp, patch_step),
-                   device)
+                   device, sat_reuse_m)
 
     def image_tensor(self, images: Mapping[str, np.ndarray]) -> tuple[torch.Tensor, Camera]:
         """Images [N, 3, H, W] float in [0, 1] in rig order, and their Camera [N].
@@ -189,12 +196,11 @@ class FrameLocalizer:
             pureacl.data.tiles.MapCoverageError: the satellite map does not cover the patch.
         """
         T_init = np.asarray(T_init, dtype=np.float64).reshape(3)
-        sat, sat_cam = self.patches.patch(float(T_init[0]), float(T_init[1]))
         ims, cams = self.image_tensor(images)
-        sat_t = torch.from_numpy(np.ascontiguousarray(sat)).permute(2, 0, 1).float().div(255).to(self.device)
         T0 = Pose2(torch.as_tensor(T_init, dtype=torch.float32).to(self.device))
-        sat_cam = sat_cam.to(self.device, torch.float32)
-        res = localize(self.model, ims, cams, self.T_cam2body, sat_t, sat_cam, T0, diagnostics=diagnostics)
+        sat_t, sat_cam, levels = self._satellite(float(T_init[0]), float(T_init[1]), T0)
+        res = localize(self.model, ims, cams, self.T_cam2body, sat_t, sat_cam, T0, diagnostics=diagnostics,
+                       sat_levels=levels)
         pose = res.pose.data[0].detach().double().cpu().numpy()
         cov = res.cov_map[0].detach().double().cpu().numpy()
         q = {k: float(v[0]) for k, v in res.quality.items() if v[0].numel() == 1}
@@ -205,3 +211,18 @@ class FrameLocalizer:
             pose[2] = math.remainder(pose[2], 2 * math.pi)
         inputs = {"images": ims, "sat_image": sat_t, "sat_camera": sat_cam} if diagnostics else None
         return FrameFix(pose, 0.5 * (cov + cov.T), converged, q, res if diagnostics else None, inputs)
+
+    def _satellite(self, e: float, n: float, T0: Pose2) -> tuple[torch.Tensor, OrthoCamera, list | None]:
+        """The patch [3, S, S], its OrthoCamera and, when reused (``sat_reuse_m``), its feature levels."""
+        c = self._sat
+        if c is not None and math.hypot(e - c[0], n - c[1]) <= self.sat_reuse_m:
+            return c[2], c[3], c[4]
+        sat, sat_cam = self.patches.patch(e, n)
+        sat_t = torch.from_numpy(np.ascontiguousarray(sat)).permute(2, 0, 1).float().div(255).to(self.device)
+        sat_cam = sat_cam.to(self.device, torch.float32)
+        self.sat_passes += 1
+        if self.sat_reuse_m <= 0:
+            return sat_t, sat_cam, None
+        levels = self.model.satellite_levels(sat_t[None], OrthoCamera(sat_cam.data[None]), Pose2(T0.data[None]))
+        self._sat = (e, n, sat_t, sat_cam, levels)
+        return sat_t, sat_cam, levels

@@ -110,23 +110,44 @@ class PureACL(nn.Module):
             rec["sat_size"] = int(sat_image.shape[-1])
             rec["sat_mpp"] = float(sat_camera.mpp.reshape(-1)[0])
 
+    @property
+    def prior_free_satellite(self) -> bool:
+        """Whether the satellite features depend on the patch alone (no embedding, or ``sat_reference: none``):
+        then one patch's :meth:`satellite_levels` serve every prior inside it (``batch["sat_levels"]``)."""
+        e = self.conf["embedding"]
+        return not e["enabled"] or e["sat_reference"] == "none"
+
     def extract(self, images, cameras: Camera, T_cam2body: Pose3, sat_image, sat_camera: OrthoCamera,
                 T_init: Pose2):
         """SAFCE on the ground images (as ``[B*N, ...]``) and the satellite patch."""
+        return self.ground_levels(images, cameras, T_cam2body), self.satellite_levels(sat_image, sat_camera, T_init)
+
+    def ground_levels(self, images, cameras: Camera, T_cam2body: Pose3):
+        """SAFCE on the ground images ``[B, N, 3, H, W]`` (as ``[B*N, ...]``), with their embedding."""
         B, N, _, H, W = images.shape
         e = self.conf["embedding"]
-        grd_in, sat_in = images.flatten(0, 1), sat_image
+        grd_in = images.flatten(0, 1)
         if e["enabled"]:
             emb_g = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
+            grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)
+        return self.backbone(grd_in)
+
+    def satellite_levels(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2):
+        """SAFCE on the satellite patch ``[B, 3, S, S]``, with its embedding relative to ``T_init``
+        (``embedding.sat_reference``; zeros under ``none``)."""
+        e = self.conf["embedding"]
+        if not e["enabled"]:
+            return self.backbone(sat_image)
+        if e["sat_reference"] == "none":    # prior-independent satellite branch (same input width)
+            emb_s = sat_image.new_zeros(sat_image.shape[0], 3, *sat_image.shape[-2:])
+        else:
             T_emb = T_init
             if e["sat_reference"] == "area":
                 off = torch.as_tensor(e["sat_reference_offset_m"], dtype=T_init.data.dtype, device=T_init.data.device)
                 T_emb = Pose2(torch.cat([T_init.data[:, :2] + off, torch.zeros_like(T_init.data[:, 2:])], -1))
             emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
                                         e["sat_height"])
-            grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)
-            sat_in = torch.cat([sat_in, emb_s], 1)
-        return self.backbone(grd_in), self.backbone(sat_in)
+        return self.backbone(torch.cat([sat_image, emb_s], 1))
 
     def keypoints(self, grd, cameras: Camera, T_cam2body: Pose3, in_size: tuple[int, int]):
         """VOKD on the ``[B*N]`` ground levels -> (merged confidence C, Keypoints)."""
@@ -150,7 +171,14 @@ class PureACL(nn.Module):
         """
         images, cams, Tc, sat_image, sat_cam, T_init = self._inputs(batch)
         B, N, _, H, W = images.shape
-        grd, sat = self.extract(images, cams, Tc, sat_image, sat_cam, T_init)
+        sat = batch.get("sat_levels")
+        if sat is None:
+            grd, sat = self.extract(images, cams, Tc, sat_image, sat_cam, T_init)
+        elif not self.prior_free_satellite:
+            raise ValueError("sat_levels of an earlier patch need a prior-free satellite branch "
+                             "(embedding.sat_reference: none)")
+        else:
+            grd = self.ground_levels(images, cams, Tc)
         C, kp = self.keypoints(grd, cams, Tc, (H, W))
         p3D, valid, fused = fuse_levels(grd, kp, cams, Tc, (H, W), self.conf["fusion"]["mode"])
         o = self.conf["optimizer"]

@@ -14,12 +14,15 @@ from pureacl.geometry.covariance import cov_body_to_map
 SWITCH_S = 15.0     # tight but wrong fixes before, honest ones after
 
 
-def _monitor(window=10, min_time=1.0):
-    conf = {**default_conf["kidnap"], "divergence_window": window, "divergence_min_time_s": min_time}
-    return Divergence(conf, chi2_ppf(0.9999, 3))
+ON: dict = {}                                    # the default: on, 2-s window
 
 
-def _feed_monitor(mon, innovations, dt=0.12):
+def _monitor(window_s=2.0, min_fixes=10):
+    conf = {**default_conf["kidnap"], "divergence_window_s": window_s, "divergence_min_fixes": min_fixes}
+    return Divergence(conf, chi2_ppf(default_conf["kidnap"]["divergence_prob"], 3))
+
+
+def _feed_monitor(mon, innovations, dt=0.1):
     S = np.diag([1.0, 1.0, 0.01])
     for i, e in enumerate(innovations):
         mon.accepted(Measurement("visual", i, i * dt, None, S), np.asarray(e, float), S)
@@ -34,20 +37,20 @@ def test_white_innovations_do_not_trip_it_a_common_offset_does():
         trips += mon.triggered()
     assert trips == 0
     mon = _monitor()
-    _feed_monitor(mon, white[:10] + np.array([2.0, 0.0, 0.0]))   # 2 sigma east, each fix still passes a gate
-    assert mon.statistic() > chi2_ppf(0.9999, 3) and mon.triggered()
+    _feed_monitor(mon, white[:10] + np.array([2.5, 0.0, 0.0]))   # 2.5 sigma east: each fix still passes a gate
+    assert mon.statistic() > mon.threshold and mon.triggered()
     assert len(mon.measurements()) == 10
 
 
-def test_window_and_time_span_are_required():
+def test_enough_fixes_inside_the_window_are_required():
     offset = np.tile([3.0, 0.0, 0.0], (10, 1))
     mon = _monitor()
     _feed_monitor(mon, offset[:9])
-    assert not mon.triggered()                   # the window is not full
-    mon = _monitor(min_time=2.0)
-    _feed_monitor(mon, offset)                   # 1.08 s of fixes
-    assert not mon.triggered()
-    mon = _monitor(window=0)
+    assert not mon.triggered()                   # 9 fixes: too few
+    mon = _monitor(window_s=0.5)
+    _feed_monitor(mon, offset)                   # 0.12 s apart: at most 5 inside 0.5 s
+    assert len(mon.recent) <= 5 and not mon.triggered()
+    mon = _monitor(window_s=0.0)                 # off
     _feed_monitor(mon, offset)
     assert not mon.enabled and not mon.triggered()
 
@@ -89,8 +92,8 @@ def _error_at(drive, err, t):
 @pytest.mark.parametrize("mode", ["fixed_lag", "full"])
 def test_accepted_but_disagreeing_fixes_reinitialise(drive, mode):
     vis = _confident_then_honest(drive)
-    on, err_on = _run(drive, vis, {"mode": mode})
-    off, err_off = _run(drive, vis, {"mode": mode, "kidnap": {"divergence_window": 0}})
+    on, err_on = _run(drive, vis, {"mode": mode, **ON})
+    off, err_off = _run(drive, vis, {"mode": mode, "kidnap": {"divergence_window_s": 0.0}})
     st = on.stats()
     assert st["divergence"] >= 1 and off.stats().get("divergence", 0) == 0
     assert _error_at(drive, err_off, SWITCH_S + 3.0) > 1.5          # without it: still following slowly
@@ -106,5 +109,5 @@ def test_accepted_but_disagreeing_fixes_reinitialise(drive, mode):
 
 
 def test_consistent_fixes_never_trip_it(drive):
-    eng, err = _run(drive, simulate_visual(drive, drift_conf["visual"]), {})
+    eng, err = _run(drive, simulate_visual(drive, drift_conf["visual"]), ON)
     assert eng.stats().get("divergence", 0) == 0 and max(err.values()) < 1.0
