@@ -6,8 +6,8 @@ A 60-s synthetic drive (``fusion.synthetic``, seed 4). Until ``--switch`` second
 east of the truth with a 5-cm sigma, so the engine converges there, confidently; then they are unbiased with
 a ``--sigma`` m sigma. Each later fix passes the gate, so no rejection streak fires; the divergence test
 (``kidnap.divergence_*``) re-initialises from them. Reported: the online position error at several times
-after the switch, with the test on (the default, or ``--window`` s / ``--prob``) and off
-(``kidnap.divergence_window_s=0``).
+after the switch, with the test on (``--window`` s, default 2; ``--prob``, default the engine's) and off
+(``kidnap.divergence_window_s=0``, the engine's default).
 """
 
 from __future__ import annotations
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--shift", type=float, default=2.5)
     ap.add_argument("--sigma", type=float, default=1.0)
     ap.add_argument("--switch", type=float, default=20.0)
-    ap.add_argument("--window", type=float, default=None, help="kidnap.divergence_window_s of the 'on' run")
+    ap.add_argument("--window", type=float, default=2.0, help="kidnap.divergence_window_s of the 'on' run")
     ap.add_argument("--prob", type=float, default=None, help="kidnap.divergence_prob of the 'on' run")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)

@@ -29,8 +29,8 @@ POLICIES: dict[str, dict] = {
     "weight 1/p": {"visual": {"inlier": {"weight": True}}},
     "weight 1/p + min_prob 0.2": {"visual": {"inlier": {"weight": True, "min_prob": 0.2}}},
     "cauchy kernel": {"visual": {"kernel": "cauchy"}},
-    "gate only, no divergence re-init": {"kidnap": {"divergence_window_s": 0.0}},
-    "divergence re-init at 0.9999": {"kidnap": {"divergence_prob": 0.9999}},
+    "divergence re-init, 2 s at 1 - 1e-8": {"kidnap": {"divergence_window_s": 2.0}},
+    "divergence re-init, 2 s at 0.9999": {"kidnap": {"divergence_window_s": 2.0, "divergence_prob": 0.9999}},
 }
 
 

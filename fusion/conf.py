@@ -152,12 +152,12 @@ class KidnapConf:
     min_time_s: float = 2.0
     consecutive_gps: int = 50
     min_time_gps_s: float = 10.0
-    # and when accepted PureACL fixes persistently disagree with the estimate: the mean innovation of the fixes
-    # accepted in the last divergence_window_s (at least divergence_min_fixes; 0 s: off) fails a chi-square(3)
-    # test at divergence_prob (fusion.initializer.Divergence). The probability is extreme on purpose: PureACL's
-    # errors are correlated in time, and at 0.9999 a run of wrong real fixes restarted the engine
-    # (docs/RESULTS.md "Divergence of accepted fixes")
-    divergence_window_s: float = 2.0
+    # and, with divergence_window_s > 0, when accepted fixes persistently disagree with the estimate: the mean
+    # innovation of the fixes accepted in the last divergence_window_s (at least divergence_min_fixes) fails a
+    # chi-square(3) test at divergence_prob (fusion.initializer.Divergence). Off by default: PureACL's errors
+    # are correlated in time, and on real model fixes in the closed loop it restarted the engine on a run of
+    # wrong ones (docs/RESULTS.md "Divergence of accepted fixes"); for fix sources with independent errors
+    divergence_window_s: float = 0.0
     divergence_min_fixes: int = 10
     divergence_prob: float = 0.99999999
 

@@ -14,11 +14,12 @@ from pureacl.geometry.covariance import cov_body_to_map
 SWITCH_S = 15.0     # tight but wrong fixes before, honest ones after
 
 
-ON: dict = {}                                    # the default: on, 2-s window
+ON = {"kidnap": {"divergence_window_s": 2.0}}    # opt-in (default off)
 
 
 def _monitor(window_s=2.0, min_fixes=10):
     conf = {**default_conf["kidnap"], "divergence_window_s": window_s, "divergence_min_fixes": min_fixes}
+    assert default_conf["kidnap"]["divergence_window_s"] == 0.0          # off by default
     return Divergence(conf, chi2_ppf(default_conf["kidnap"]["divergence_prob"], 3))
 
 
