@@ -23,6 +23,7 @@ localizer:
   threads: 1                 # torch threads: only cores nothing else needs (docs/BENCHMARKS.md "Service path")
   sat_size: null             # satellite patch side (px) cut around the predicted pose
   sat_mpp: null              # its resolution (m/px); null: the checkpoint's training patch
+  sat_reuse_m: 0.0           # > 0 with prior-free-satellite weights (pureacl_front_satfree.pt): reuse a patch's features
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
   startup_prior: null        # e.g. {max_sigma_xy: 2.0, max_sigma_yaw: 0.1}: PureACL before start-up from GPS+odometry
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}

@@ -106,6 +106,10 @@ class LocalizerSection(_Section):
     threads: int | None = 1
     sat_size: int | None = None  # satellite patch (px); None: the checkpoint's training patch
     sat_mpp: float | None = None  # its resolution (m/px); None: the checkpoint's
+    # > 0 with weights whose satellite branch is prior-free (embedding.sat_reference: none, e.g.
+    # pureacl/weights/pureacl_front_satfree.pt): one patch's features serve every prior within this many
+    # metres of it, so the satellite pass runs once per that stretch of road; other weights ignore it
+    sat_reuse_m: float = Field(0.0, ge=0.0)
     every_n: int = 1  # localize every n-th camera set; the others are fused from odometry and GPS
     # before fusion's start-up, run PureACL from the provisional pose (GPS + odometry) when its standard
     # deviations are within these (m, rad); null: PureACL waits for start-up

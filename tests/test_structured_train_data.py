@@ -52,7 +52,8 @@ OLD_EVAL = {
 }
 OFFSETS = {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0}
 OLD_KITTI = {"image_size": None, "camera_height": 1.65, "sat_size": 256, "sat_mpp": 0.32, "sat_zoom": 18,
-             "sat_scale": 2, "offset_ranges": OFFSETS, "seed": None, "require_satellite": True, "masks": False}
+             "sat_scale": 2, "offset_ranges": OFFSETS, "seed": None, "require_satellite": True, "masks": False,
+             "patch_offset_m": 0.0}   # added after the conversion (the evaluation of a reused satellite patch)
 OLD_FORD = {"cameras": ["FL", "RR", "SL", "SR"], "image_size": None, "camera_heights": None, "sat_size": 256,
             "sat_mpp": 0.32, "offset_ranges": OFFSETS, "seed": None, "stride": 1, "require_satellite": True,
             "splits": {"train": ["2017-08-04-V2-Log4"], "val": ["2017-10-26-V2-Log4"],

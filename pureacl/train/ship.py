@@ -1,6 +1,6 @@
 """Ship trained weights: a slim checkpoint in ``pureacl/weights/`` plus a JSON sidecar.
 
-    python -m pureacl.train.ship CHECKPOINT --rig front [--command "pureacl train ..."] [--note TEXT]
+    python -m pureacl.train.ship CHECKPOINT --rig front [--name FILE.pt] [--command "pureacl train ..."] [--note TEXT]
 
 The shipped file keeps the model config, weights (with the fitted ``cov_scale``) and the
 training/calibration record, and drops the optimizer and RNG state. The sidecar records the
@@ -43,11 +43,13 @@ def hardware() -> dict[str, Any]:
             "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
 
 
-def ship(checkpoint: str | Path, rig: str, out_dir: str | Path = WEIGHTS_DIR, record: dict | None = None) -> Path:
-    """Write ``out_dir/pureacl_<rig>.pt`` (≤ 25 MB) and its ``.json`` sidecar; returns the .pt path."""
+def ship(checkpoint: str | Path, rig: str, out_dir: str | Path = WEIGHTS_DIR, record: dict | None = None,
+         name: str | None = None) -> Path:
+    """Write ``out_dir/pureacl_<rig>.pt`` (or ``out_dir/<name>``; ≤ 25 MB) and its ``.json`` sidecar; returns the
+    .pt path."""
     ckpt = read_checkpoint(checkpoint)
     extra = {k: v for k, v in (ckpt.get("extra") or {}).items() if k not in DROP_EXTRA}
-    out = Path(out_dir) / RIGS[rig]
+    out = Path(out_dir) / (name or RIGS[rig])
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"version": ckpt["version"], "conf": ckpt["conf"], "state_dict": ckpt["state_dict"], "extra": extra},
                out)
@@ -71,8 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--command", action="append", default=[], help="command(s) that produced it")
     p.add_argument("--data", default=None, help="dataset description")
     p.add_argument("--note", default=None)
+    p.add_argument("--name", default=None, help="file name (default pureacl_<rig>.pt, the rig's default weights)")
     a = p.parse_args(argv)
-    path = ship(a.checkpoint, a.rig, a.out_dir, {"commands": a.command, "data": a.data, "note": a.note})
+    path = ship(a.checkpoint, a.rig, a.out_dir, {"commands": a.command, "data": a.data, "note": a.note}, a.name)
     print(f"shipped {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0
 

@@ -78,3 +78,18 @@ def _batch(loc: FrameLocalizer) -> dict:
             "T_cam2body": type(loc.T_cam2body)(loc.T_cam2body.R[None], loc.T_cam2body.t[None]),
             "sat_image": torch.from_numpy(np.ascontiguousarray(sat)).permute(2, 0, 1).float()[None] / 255,
             "sat_camera": OrthoCamera(cam.data[None]), "T_init": Pose2(torch.zeros(1, 3))}
+
+
+def test_shipped_prior_free_weights_and_the_service_setting():
+    from pureacl.config import ConfigError
+    from pureacl.model import load_model
+    from pureacl.paths import WEIGHTS_DIR
+    from service.settings import load_service_config
+
+    model = load_model(WEIGHTS_DIR / "pureacl_front_satfree.pt")
+    assert model.prior_free_satellite and model.conf["optimizer"]["basin"]["enabled"]
+    assert model.conf["uncertainty"]["inlier_coef"]                         # calibrated like the default weights
+    assert not load_model(None, rig="front").prior_free_satellite           # the default front weights are not
+    assert load_service_config(overrides=["localizer.sat_reuse_m=4"])["localizer"]["sat_reuse_m"] == 4.0
+    with pytest.raises(ConfigError, match="sat_reuse_m"):
+        load_service_config(overrides=["localizer.sat_reuse_m=-1"])
