@@ -21,6 +21,13 @@ def _status(client, key=KEYS.status) -> dict:
     return st
 
 
+def _counter(client, name: str) -> int | None:
+    """car1's counter ``name`` for polling: None (poll again) when a status query goes unanswered, as one
+    may under load while the service is busy with its first inputs."""
+    st = query_json(client, KEYS.status, "status", timeout=5.0)
+    return None if st is None else st["vehicles"]["car1"]["counters"].get(name)
+
+
 def test_replay_produces_fused_poses_and_queryables(endpoint, client, drive1, make_conf, running):
     svc = running(make_conf(endpoint, drive1))
     with PoseCollector(client, vehicle="car1") as fused, PoseCollector(client, vehicle="car1",
@@ -105,7 +112,7 @@ def test_stamps_backwards_future_and_unknown_vehicle(endpoint, client, drive1, m
                                                      wait_until):
     running(make_conf(endpoint, drive1))
     client.put(KEYS.odom, P.encode_odom(100.0, 1.0, 0.0, 0.1, 0.1))
-    assert wait_until(lambda: _status(client)["vehicles"]["car1"]["counters"].get("odom") == 1)
+    assert wait_until(lambda: _counter(client, "odom") == 1)
     client.put(KEYS.odom, P.encode_odom(99.0, 1.0, 0.0, 0.1, 0.1))
     assert errors.wait_code("stamp_backwards") is not None
     client.put(KEYS.gps, P.encode_gps(100.0 + 1e6, 48.1, 11.5, 0.0, np.eye(2)))
@@ -226,7 +233,7 @@ def test_ros2_topics_in_and_pose_out(endpoint, client, drive1, make_conf, runnin
         sub.undeclare()
     (stamp, frame, x, y, yaw, cov), att = got[-1]
     assert frame == "map" and np.all(np.linalg.eigvalsh(cov) > 0) and att.sequence_number >= 1
-    assert wait_until(lambda: _status(client)["vehicles"]["car1"]["counters"].get("gps", 0) > 0)
+    assert wait_until(lambda: (_counter(client, "gps") or 0) > 0)
     st = _status(client)["vehicles"]["car1"]
     assert st["counters"]["odom"] > 0 and st["counters"]["frames"] > 0
 
