@@ -241,7 +241,8 @@ def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journ
         "zenoh": client_conf(listen=[endpoint], mode="peer", multicast_scouting=False),
         "prefix": PREFIX, "vehicles": {VEHICLE: {"calibration": str(drive / "meta.json")}},
         "localizer": {"kind": "model", "checkpoint": str(checkpoint), "threads": threads,
-                      "sat_size": int(sc["sat_size"]), "every_n": int(sc["every_n"])},
+                      "sat_size": int(sc["sat_size"]), "every_n": int(sc["every_n"]),
+                      "sat_reuse_m": float(sc["sat_reuse_m"])},
         "journal": {"path": str(journal)}, "sync": {"odom_wait_s": float(sc["odom_wait_s"])},
         "fusion": sc["fusion"] or {}})
 

@@ -52,6 +52,9 @@ class DemoServiceConf:
     threads: int = 2  # torch threads of the localizer
     every_n: int = 1  # PureACL on every n-th processed frame
     sat_size: int = 256  # satellite patch (px) at the model's training resolution (0.32 m/px)
+    # > 0 with prior-free-satellite weights (--checkpoint pureacl/weights/pureacl_front_satfree.pt): one
+    # patch's satellite features for every prior within this many metres (service localizer.sat_reuse_m)
+    sat_reuse_m: float = 0.0
     odom_wait_s: float = 0.25
     # fusion.engine.default_conf overrides; a short drive: the whole graph
     fusion: dict[str, Any] = field(default_factory=lambda: {"mode": "full"})
