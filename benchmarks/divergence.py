@@ -19,23 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.drift import _events, _feed, drift_conf, simulate_visual
+from fusion.drift import _events, _feed, confident_then_honest, drift_conf
 from fusion.drive import read_drive
 from fusion.engine import FusionEngine
 from fusion.synthetic import write_synthetic_drive
-from pureacl.geometry.covariance import cov_body_to_map
 
 AFTER_S = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
-
-
-def _fixes(drive, shift_m: float, sigma_m: float, switch_s: float) -> list[dict]:
-    conf = dict(drift_conf["visual"], sigma_lat=sigma_m, sigma_long=sigma_m)
-    vis, t0 = simulate_visual(drive, conf), drive.gt_stamp[0]
-    for m in vis:
-        if drive.gt_stamp[m["key"]] - t0 < switch_s:
-            m["pose"] = drive.gt_pose[m["key"]] + np.array([shift_m, 0.0, 0.0])
-            m["cov_map"] = cov_body_to_map(np.diag([0.05**2, 0.05**2, 0.002**2]), m["pose"][2])
-    return vis
 
 
 def run(drive, vis, conf: dict, switch_s: float) -> dict:
@@ -64,7 +53,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         drive = read_drive(write_synthetic_drive(Path(tmp), conf={"duration_s": 60.0, "seed": 4}))
-    vis = _fixes(drive, args.shift, args.sigma, args.switch)
+    vis = confident_then_honest(drive, drift_conf["visual"], args.shift, args.sigma, args.switch)
     on = {k: v for k, v in (("divergence_window_s", args.window), ("divergence_prob", args.prob)) if v is not None}
     out = {"shift_m": args.shift, "sigma_m": args.sigma, "switch_s": args.switch,
            "divergence_on": run(drive, vis, {"kidnap": on}, args.switch),

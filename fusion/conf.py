@@ -9,20 +9,16 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from pureacl.config import Section, structured
+from pureacl.config import Section, list_field, structured
 
 __all__ = ["EngineConf", "DriftConf", "default_engine_conf", "default_drift_conf"]
 
 Kernel = Literal["huber", "cauchy", "none"]
 
 
-def _list(*values):
-    return field(default_factory=lambda: list(values))
-
-
 @dataclass
 class Isam2Conf:
-    relinearize_threshold: list[float] = _list(0.25, 0.25, 0.05)
+    relinearize_threshold: list[float] = list_field(0.25, 0.25, 0.05)
     state_relinearize_threshold: float = 1.0
     relinearize_skip: int = 1
     factorization: Literal["CHOLESKY", "QR"] = "CHOLESKY"
@@ -63,7 +59,7 @@ class OdometryConf:
     lateral_sigma: float = 0.03      # slip, m per sqrt(m) (KITTI OXTS: a car's real side-slip)
     yaw_sigma_per_m: float = 0.002   # rad per sqrt(m)
     min_var: float = 1e-10
-    no_odom_sigma: list[float] = _list(2.0, 0.3)  # m/s, rad/s per sqrt(s) before any odometry
+    no_odom_sigma: list[float] = list_field(2.0, 0.3)  # m/s, rad/s per sqrt(s) before any odometry
     max_hold_s: float = 0.5          # a reading (or the last pose increment's rate) is held at most this long
     gap: GapConf = field(default_factory=GapConf)
     pose: PoseOdometryConf = field(default_factory=PoseOdometryConf)
@@ -83,7 +79,7 @@ class StatesConf:
     gps_bias: bool = True
     gps_bias_sigma: float = 2.0      # m
     gps_bias_tau_s: float = 60.0     # s
-    gps_receivers: list[str] = _list("default")   # names for add_gps(receiver=)
+    gps_receivers: list[str] = list_field("default")   # names for add_gps(receiver=)
 
 
 @dataclass
@@ -98,7 +94,7 @@ class MapOffsetConf:
     prior_sigma_m: float = 1.0
     rw_sigma: float = 0.001
     area_m: float = 0.0
-    prior: list[dict[str, Any]] = _list()
+    prior: list[dict[str, Any]] = list_field()
 
 
 @dataclass
@@ -206,7 +202,7 @@ class DriftVisualConf:
     every: int = 1                   # a fix on every n-th frame
     delay_s: float = 0.3
     seed: int = 1
-    map_offset_m: list[float] = _list(0.0, 0.0)   # the map's misregistration (map = world + offset)
+    map_offset_m: list[float] = list_field(0.0, 0.0)   # the map's misregistration (map = world + offset)
 
 
 @dataclass

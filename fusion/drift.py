@@ -30,7 +30,7 @@ from .smoother import smooth_log
 # (engine, frame key, frame stamp) -> a PureACL fix {key, pose [3], cov_map [3, 3], converged} or None
 ClosedLoop = Callable[[FusionEngine, int, float], "dict | None"]
 
-__all__ = ["drift_conf", "simulate_visual", "run_drift", "DriftResult", "dead_reckon"]
+__all__ = ["drift_conf", "simulate_visual", "confident_then_honest", "run_drift", "DriftResult", "dead_reckon"]
 
 # every key with its type and default: fusion/conf.py (DriftConf)
 drift_conf: dict = default_drift_conf()
@@ -69,6 +69,20 @@ def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
         out.append({"key": k, "pose": z, "cov_map": cov_body_to_map(cov_body, z[2]),
                     "converged": True, "outlier": bool(outlier)})
     return out
+
+
+def confident_then_honest(drive: Drive, conf: dict, shift_m: float, sigma_m: float, switch_s: float) -> list[dict]:
+    """:func:`simulate_visual` fixes (``conf``, per-axis sigma ``sigma_m``), except that until ``switch_s``
+    seconds into the drive they lie ``shift_m`` metres east of the truth with a 5-cm sigma: the engine
+    converges there, confidently, then meets honest fixes that each pass the gate (the divergence case of
+    ``kidnap.divergence_*``)."""
+    vis = simulate_visual(drive, dict(conf, sigma_lat=sigma_m, sigma_long=sigma_m))
+    t0 = drive.gt_stamp[0]
+    for m in vis:
+        if drive.gt_stamp[m["key"]] - t0 < switch_s:
+            m["pose"] = drive.gt_pose[m["key"]] + np.array([shift_m, 0.0, 0.0])
+            m["cov_map"] = cov_body_to_map(np.diag([0.05**2, 0.05**2, 0.002**2]), m["pose"][2])
+    return vis
 
 
 def dead_reckon(drive: Drive, conf: dict) -> np.ndarray:

@@ -253,7 +253,8 @@ class FusionEngine:
         undo, was_accepted = m.extra.get("decided"), m.extra.get("decided_accepted", False)
         if m.key > self._last_key or not self.backend.alive(self.stamps[m.key]):
             return self._decide(False, np.nan, np.nan, "too_late", m.kind, m.key, m.stamp, undo, was_accepted)
-        e, S = self._innovation(m)
+        x_hat = self.backend.estimate(m.key)
+        e, S = self._innovation(m, x_hat)
         d2, thr = F.mahalanobis2(e, S), self.gate.threshold[m.kind]
         if not self.gate.passes(m.kind, d2):
             self._rejected.append(m)
@@ -269,23 +270,24 @@ class FusionEngine:
             self._accepted_ids.add((m.kind, m.key, m.stamp))
         self.backend.update(graph, gtsam.Values(), {})
         result = self._decide(True, d2, thr, m.reason, m.kind, m.key, m.stamp, undo, was_accepted)
+        if not self._divergence.enabled:
+            return result
         if m.kind != "visual":
             self._divergence.accepted_other(m)
         else:
-            G = G_body2map(self.backend.estimate(m.key).theta())
+            G = G_body2map(x_hat.theta())     # e, S are in x_hat's tangent
             self._divergence.accepted(m, G @ e, G @ S @ G.T)
             if self._divergence.triggered():
                 self._counts["divergence"] += 1
                 self._restart(self._divergence.measurements(), accepted=True)
         return result
 
-    def _innovation(self, m: Measurement) -> tuple[np.ndarray, np.ndarray]:
+    def _innovation(self, m: Measurement, x_hat: gtsam.Pose2) -> tuple[np.ndarray, np.ndarray]:
         """Innovation and its covariance (:meth:`Gate.innovation`) of a measurement against its frame's current
-        marginal (and the marginal of the map offset / GPS bias it also measures)."""
+        estimate ``x_hat`` and marginal (and the marginal of the map offset / GPS bias it also measures)."""
         sk = self.gate.state_key(m.kind, m.key, m.receiver)
         state = None if sk is None else (self.backend.estimate_point(sk), self.backend.marginal_key(sk))
-        return self.gate.innovation(m.kind, self.backend.estimate(m.key), self.backend.marginal(m.key), m.z, m.cov,
-                                    state)
+        return self.gate.innovation(m.kind, x_hat, self.backend.marginal(m.key), m.z, m.cov, state)
 
     def _keeps_graph(self) -> bool:
         return self.conf["store_graph"] and self.conf["mode"] == "full"

@@ -30,7 +30,7 @@ import yaml
 from .errors import ConfigError
 from .paths import CONFIG_DIR
 
-__all__ = ["ConfigError", "OpenSection", "open_section", "Section", "structured", "typed", "schema_dict",
+__all__ = ["ConfigError", "OpenSection", "open_section", "Section", "structured", "typed", "schema_dict", "list_field",
            "merge_strict", "parse_overrides", "load_config",
            "resolve_config_path", "dump_config"]
 
@@ -185,6 +185,11 @@ class Section(dict):
 
     def __reduce__(self):
         return dict, (dict(self),)
+
+
+def list_field(*values: Any) -> Any:
+    """A dataclass field whose default is a fresh list of ``values`` (``xs: list[float] = list_field(1.0, 2.0)``)."""
+    return dataclasses.field(default_factory=lambda: list(values))
 
 
 @functools.cache

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..config import list_field
+
 __all__ = ["OffsetRangesConf", "KittiConf", "FordSplitsConf", "FordConf"]
 
 
@@ -45,9 +47,9 @@ class KittiConf:
 class FordSplitsConf:
     """Split name -> Ford-CVL log ids."""
 
-    train: list[str] = field(default_factory=lambda: ["2017-08-04-V2-Log4"])
-    val: list[str] = field(default_factory=lambda: ["2017-10-26-V2-Log4"])
-    test: list[str] = field(default_factory=lambda: ["2017-10-26-V2-Log4"])
+    train: list[str] = list_field("2017-08-04-V2-Log4")
+    val: list[str] = list_field("2017-10-26-V2-Log4")
+    test: list[str] = list_field("2017-10-26-V2-Log4")
 
 
 @dataclass
@@ -55,7 +57,7 @@ class FordConf:
     """:attr:`FordCrossView.default_conf <pureacl.data.ford.FordCrossView.default_conf>`."""
 
     # a non-empty subset of the rig's cameras FL, RR, SL, SR (checked by FordCrossView)
-    cameras: list[str] = field(default_factory=lambda: ["FL", "RR", "SL", "SR"])
+    cameras: list[str] = list_field("FL", "RR", "SL", "SR")
     image_size: list[int] | None = None            # [W, H] for every camera; None keeps the native size
     camera_heights: dict[str, float] | None = None  # {name: m} overrides (see the pureacl.data.ford docstring)
     sat_size: int = 256

@@ -9,24 +9,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from ..config import Section, structured
+from ..config import Section, list_field, structured
 
 __all__ = ["ModelConf", "BackboneConf", "EmbeddingConf", "ConfidenceConf", "KeypointsConf", "CameraFusionConf",
            "BasinConf", "OptimizerConf", "LossConf", "UncertaintyConf", "InputConf", "default_model_conf"]
-
-
-def _list(*values):
-    return field(default_factory=lambda: list(values))
 
 
 @dataclass
 class BackboneConf:
     """The U-Net: encoder widths, the first stride and the three output levels (coarse to fine)."""
 
-    encoder_channels: list[int] = _list(16, 32, 64, 64)
+    encoder_channels: list[int] = list_field(16, 32, 64, 64)
     first_stride: int = 2
-    output_strides: list[int] = _list(8, 4, 2)
-    feature_dims: list[int] = _list(16, 16, 16)
+    output_strides: list[int] = list_field(8, 4, 2)
+    feature_dims: list[int] = list_field(16, 16, 16)
     norm: Literal["group", "batch", "none"] = "group"
 
 
@@ -43,7 +39,7 @@ class EmbeddingConf:
     # speed, round 2"); or none (zeros in its channels: the satellite features depend on the patch alone, so
     # one patch's features serve every prior inside it; needs weights trained so)
     sat_reference: Literal["init", "area", "none"] = "init"
-    sat_reference_offset_m: list[float] = _list(0.0, 0.0)
+    sat_reference_offset_m: list[float] = list_field(0.0, 0.0)
 
 
 @dataclass
@@ -130,10 +126,10 @@ class UncertaintyConf:
 
     basin_weight: float = 0.0
     outlier_weight: float = 0.0
-    outlier_cov: list[float] = _list(1.0, 1.0, 0.01)
-    inlier_coef: list[float] = _list()
+    outlier_cov: list[float] = list_field(1.0, 1.0, 0.01)
+    inlier_coef: list[float] = list_field()
     inlier_bias: float = 0.0
-    inlier_features: list[str] = _list()   # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
+    inlier_features: list[str] = list_field()   # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
 
 
 @dataclass

@@ -111,7 +111,7 @@ class FixedPatch:
     the sample's prior with the one resampler (:func:`pureacl.data.sample.resample_rgb`)."""
 
     def __init__(self, sat_image: torch.Tensor, sat_camera: OrthoCamera):
-        self.image = (sat_image.detach().float().clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+        self.image = _uint8_hwc(sat_image)
         self.camera = sat_camera
 
     def patch(self, e: float, n: float) -> tuple[np.ndarray, OrthoCamera]:
@@ -130,8 +130,12 @@ def rig_from_sample(sample: Mapping[str, Any]) -> CameraRig:
 
 def images_from_sample(sample: Mapping[str, Any]) -> dict[str, np.ndarray]:
     """A sample's ``images`` [N, 3, H, W] in [0, 1] as camera name -> uint8 RGB [H, W, 3]."""
-    ims = (sample["images"].detach().float().clamp(0, 1) * 255).round().to(torch.uint8).permute(0, 2, 3, 1)
-    return {n: ims[i].numpy() for i, n in enumerate(sample["camera_names"])}
+    return {n: _uint8_hwc(sample["images"][i]) for i, n in enumerate(sample["camera_names"])}
+
+
+def _uint8_hwc(image: torch.Tensor) -> np.ndarray:
+    """[3, H, W] float in [0, 1] -> uint8 [H, W, 3] (the inverse of the loaders' ``rgb_to_tensor``)."""
+    return (image.detach().float().clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
 
 
 class FrameLocalizer:

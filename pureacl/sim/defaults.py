@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from ..config import structured
+from ..config import list_field, structured
 
 __all__ = ["DEFAULT_CONF", "Season", "SimConf", "OriginConf", "SplitsConf", "TownConf", "RoadsConf",
            "TownObjectsConf", "SatelliteConf", "DriveConf", "GpsConf", "OdomConf", "RenderConf", "WriteConf",
@@ -19,10 +19,6 @@ __all__ = ["DEFAULT_CONF", "Season", "SimConf", "OriginConf", "SplitsConf", "Tow
 
 #: a capture time of year (the keys of :data:`pureacl.sim.seasons.SEASONS`)
 Season = Literal["summer", "spring", "autumn", "winter"]
-
-
-def _list(*values):
-    return field(default_factory=lambda: list(values))
 
 
 @dataclass
@@ -80,7 +76,7 @@ class TownConf:
 @dataclass
 class SatelliteConf:
     zoom: int = 19
-    seasons: list[Season] = _list("summer", "spring")
+    seasons: list[Season] = list_field("summer", "spring")
     blur_sigma_px: float = 0.6
     jpeg_quality: int = 70
     misregistration_m: float = 0.3  # sigma of a per-town constant shift
@@ -90,7 +86,7 @@ class SatelliteConf:
 
 @dataclass
 class DriveConf:
-    seasons: list[Season] = _list("summer", "autumn", "winter", "spring")  # drive time differs from satellite time
+    seasons: list[Season] = list_field("summer", "autumn", "winter", "spring")  # drive time differs from satellite time
     rate_hz: float = 10.0
     speed_min: float = 5.0
     speed_max: float = 15.0
@@ -110,7 +106,7 @@ class GpsConf:
     bias_tau_s: float = 60.0
     jump_rate_hz: float = 0.01  # multipath events per second
     jump_sigma_m: float = 6.0
-    jump_duration_s: list[float] = _list(2.0, 6.0)
+    jump_duration_s: list[float] = list_field(2.0, 6.0)
     alt_sigma_m: float = 1.5
     report_sigma_m: float = 2.5  # sigma written into cov_ee / cov_nn
 
@@ -158,17 +154,18 @@ class PhotoAppearanceConf:
 class PhotoCameraConf:
     ev: float = 0.5
     wb: float = 0.08
-    blur_px: list[float] = _list(0.0, 0.9)
-    noise: list[float] = _list(0.005, 0.03)
-    jpeg: list[int] = _list(70, 95)
+    blur_px: list[float] = list_field(0.0, 0.9)
+    noise: list[float] = list_field(0.005, 0.03)
+    jpeg: list[int] = list_field(70, 95)
 
 
 @dataclass
 class PhotoConf:
     """Real-photo worlds (:mod:`pureacl.sim.photo_world`): empty places = procedural towns."""
 
-    places: list[str] = _list()  # orthophoto folders, one town each, in town order: train places, then test places
-    test_places: list[str] = _list()  # the cross-area places (test2 only); must be the last splits.test_towns places
+    places: list[str] = list_field()  # orthophoto folders, one town each, in town order: train places, then test places
+    # the cross-area places (test2 only); must be the last splits.test_towns places
+    test_places: list[str] = list_field()
     root: str | None = None  # orthophoto folder; None = $PUREACL_ORTHOPHOTOS or ../shared/data/orthophotos
     roads_dir: str | None = None  # folder of <place>.geojson centre lines; None = the shipped pureacl/sim/roads_geojson
     mpp: float = 0.125  # ground raster resolution (m/px)

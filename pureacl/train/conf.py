@@ -9,6 +9,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+from ..config import list_field
+
 __all__ = ["TrainDataConf", "OptimConf", "TrainLoopConf", "OutputConf", "TrainConf",
            "BaselineConf", "ConvergenceConf", "FigureConf", "EvalConf"]
 
@@ -21,7 +23,7 @@ __all__ = ["TrainDataConf", "OptimConf", "TrainLoopConf", "OutputConf", "TrainCo
 class TrainDataConf:
     layout: Literal["kitti", "ford"] = "kitti"                 # kitti | ford
     root: str = "data/sim_front"
-    extra_roots: list[str] = field(default_factory=list)  # more roots of the same layout whose train split is appended
+    extra_roots: list[str] = list_field()  # more roots of the same layout whose train split is appended
     train_split: str = "train"
     val_split: str = "val"
     # passed to the dataset (KittiCrossView / FordCrossView conf), which checks it
@@ -91,8 +93,8 @@ class BaselineConf:
 
 @dataclass
 class ConvergenceConf:
-    translation_m: list[float] = field(default_factory=lambda: [5.0, 10.0, 15.0])
-    yaw_deg: list[float] = field(default_factory=lambda: [5.0, 15.0, 30.0, 45.0, 60.0])
+    translation_m: list[float] = list_field(5.0, 10.0, 15.0)
+    yaw_deg: list[float] = list_field(5.0, 15.0, 30.0, 45.0, 60.0)
     fixed_translation_m: float = 5.0
     fixed_yaw_deg: float = 15.0
     sat_size: int = 160
@@ -100,7 +102,7 @@ class ConvergenceConf:
 
 @dataclass
 class FigureConf:
-    frames: list[int] = field(default_factory=lambda: [0, 1])
+    frames: list[int] = list_field(0, 1)
 
 
 @dataclass
@@ -120,5 +122,5 @@ class EvalConf:
     progress: bool = True
     # calibrate: the inlier model's features (names of INLIER_FEATURE_FNS; [] = INLIER_FEATURES) and an
     # optional .npz that receives every known feature and the errors of the val and test frames
-    inlier_features: list[str] = field(default_factory=list)
+    inlier_features: list[str] = list_field()
     calibration_dump: str = ""

@@ -3,13 +3,12 @@
 import numpy as np
 import pytest
 
-from fusion.drift import _events, _feed, drift_conf, simulate_visual
+from fusion.drift import _events, _feed, confident_then_honest, drift_conf, simulate_visual
 from fusion.drive import read_drive
 from fusion.engine import FusionEngine, default_conf
 from fusion.gate import Measurement
 from fusion.initializer import Divergence
 from fusion.stats import chi2_ppf
-from pureacl.geometry.covariance import cov_body_to_map
 
 SWITCH_S = 15.0     # tight but wrong fixes before, honest ones after
 
@@ -63,16 +62,9 @@ def drive(tmp_path_factory):
     return read_drive(write_synthetic_drive(tmp_path_factory.mktemp("drive"), conf={"duration_s": 40.0, "seed": 4}))
 
 
-def _confident_then_honest(drive, shift_m=2.5, sigma_after=1.0):
-    """Fixes 2.5 m east with a 5-cm sigma until SWITCH_S (the engine converges there, confidently), then
-    unbiased fixes with a 1-m sigma: each passes the gate, so no rejection streak can fire."""
-    conf = dict(drift_conf["visual"], sigma_lat=sigma_after, sigma_long=sigma_after)
-    vis, t0 = simulate_visual(drive, conf), drive.gt_stamp[0]
-    for m in vis:
-        if drive.gt_stamp[m["key"]] - t0 < SWITCH_S:
-            m["pose"] = drive.gt_pose[m["key"]] + np.array([shift_m, 0.0, 0.0])
-            m["cov_map"] = cov_body_to_map(np.diag([0.05**2, 0.05**2, 0.002**2]), m["pose"][2])
-    return vis
+def _confident_then_honest(drive):
+    """Fixes 2.5 m east with a 5-cm sigma until SWITCH_S, then unbiased ones with a 1-m sigma."""
+    return confident_then_honest(drive, drift_conf["visual"], 2.5, 1.0, SWITCH_S)
 
 
 def _run(drive, vis, conf):

@@ -37,18 +37,40 @@ ROOT = Path(__file__).resolve().parents[2]
 LIBRARY = ["pureacl/geometry", "pureacl/data", "pureacl/model", "pureacl/sim", "pureacl/train"]
 
 
+def _statements(path: Path, runtime_only: bool = False) -> tuple[list[str], list[ast.AST]]:
+    """(``path``'s package as name parts, its import statements anywhere in the file; ``runtime_only``: those
+    under ``if TYPE_CHECKING`` left out)."""
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    package = [p for p in (parts if parts[-1] == "__init__" else parts[:-1]) if p != "__init__"]
+    found: list[ast.AST] = []
+
+    def visit(node: ast.AST) -> None:
+        if runtime_only and isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            return
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            found.append(node)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(ast.parse(path.read_text(), str(path)))
+    return package, found
+
+
+def _from_module(package: list[str], node: ast.ImportFrom) -> str:
+    """The module of ``from X import ...`` (relative imports resolved against ``package``)."""
+    base = package[: len(package) - node.level + 1] if node.level else []
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def _imports(path: Path) -> list[str]:
     """Absolute module names ``path`` imports (relative imports resolved against its package)."""
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
-    package = parts if parts[-1] == "__init__" else parts[:-1]
-    package = [p for p in package if p != "__init__"]
+    package, nodes = _statements(path)
     out = []
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+    for node in nodes:
         if isinstance(node, ast.Import):
             out += [a.name for a in node.names]
-        elif isinstance(node, ast.ImportFrom):
-            base = package[: len(package) - node.level + 1] if node.level else []
-            mod = ".".join(base + ([node.module] if node.module else []))
+        else:
+            mod = _from_module(package, node)
             out += [mod] if node.module else [f"{mod}.{a.name}" for a in node.names]
     return out
 
@@ -91,25 +113,15 @@ def test_the_import_parser_resolves_relative_imports():
 def _runtime_imports(path: Path, known: set[str]) -> set[str]:
     """Project modules ``path`` imports at run time (module level or inside functions; ``if TYPE_CHECKING``
     blocks left out); ``from pkg import name`` counts as ``pkg.name`` where that is a module."""
-    parts = list(path.relative_to(ROOT).with_suffix("").parts)
-    package = parts if parts[-1] == "__init__" else parts[:-1]
-    package = [p for p in package if p != "__init__"]
+    package, nodes = _statements(path, runtime_only=True)
     out: set[str] = set()
-
-    def visit(node: ast.AST) -> None:
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-            return
+    for node in nodes:
         if isinstance(node, ast.Import):
             out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            base = package[: len(package) - node.level + 1] if node.level else []
-            mod = ".".join(base + ([node.module] if node.module else []))
+        else:
+            mod = _from_module(package, node)
             out.update(f"{mod}.{a.name}" if f"{mod}.{a.name}" in known else mod for a in node.names)
-        for child in ast.iter_child_nodes(node):
-            visit(child)
-
-    visit(ast.parse(path.read_text(), str(path)))
-    return {m for m in out if m in known}
+    return out & known
 
 
 def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
