@@ -40,7 +40,11 @@ OLD_TRAIN = {
               "final_lr_factor": 0.1},
     "train": {"batch_size": 4, "max_steps": 1000, "max_minutes": 0.0, "stop_at_step": 0, "num_workers": 0,
               "seed": 0, "log_every": 10, "checkpoint_every": 100, "keep_checkpoints": 2, "device": "auto",
-              "threads": 0, "find_unused_parameters": True, "progress": True},
+              "threads": 0, "find_unused_parameters": True, "progress": True,
+              # added after the conversion (photometric training augmentation, off by default)
+              "augment": {"enabled": False, "prob": 0.8, "satellite": True, "brightness": 0.4,
+                          "white_balance": 0.1, "contrast": 0.3, "saturation": 0.4, "gamma": 0.25,
+                          "blur_prob": 0.3, "blur_sigma": 1.2, "noise": 0.02}},
     "output": {"dir": "runs/train"},
 }
 OLD_EVAL = {
@@ -53,7 +57,8 @@ OLD_EVAL = {
 OFFSETS = {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0}
 OLD_KITTI = {"image_size": None, "camera_height": 1.65, "sat_size": 256, "sat_mpp": 0.32, "sat_zoom": 18,
              "sat_scale": 2, "offset_ranges": OFFSETS, "seed": None, "require_satellite": True, "masks": False,
-             "patch_offset_m": 0.0}   # added after the conversion (the evaluation of a reused satellite patch)
+             "patch_offset_m": 0.0,   # added after the conversion (the evaluation of a reused satellite patch)
+             "truth": "world"}        # added after it too (labels in the world or in the map's frame)
 OLD_FORD = {"cameras": ["FL", "RR", "SL", "SR"], "image_size": None, "camera_heights": None, "sat_size": 256,
             "sat_mpp": 0.32, "offset_ranges": OFFSETS, "seed": None, "stride": 1, "require_satellite": True,
             "splits": {"train": ["2017-08-04-V2-Log4"], "val": ["2017-10-26-V2-Log4"],
@@ -107,13 +112,19 @@ def test_shipped_model_yamls_load_as_train_model_section(path):
     merge_strict(PureACL.default_conf, conf["model"])
 
 
+def _keeps(conf, stored) -> bool:
+    if isinstance(stored, dict):
+        return isinstance(conf, dict) and all(k in conf and _keeps(conf[k], v) for k, v in stored.items())
+    return conf == stored
+
+
 @pytest.mark.skipif(not WEIGHTS, reason="no shipped weights")
 @pytest.mark.parametrize("path", WEIGHTS, ids=[p.stem for p in WEIGHTS])
 def test_checkpoint_confs_merge(path):
     ckpt = torch.load(path, weights_only=False, map_location="cpu")
     stored = ckpt["extra"]["train_conf"]
     conf = merge_strict(DEFAULT_TRAIN_CONF, stored)
-    assert conf == stored
+    assert _keeps(conf, stored)          # every stored value survives; keys added later take their defaults
     data = stored["data"]["conf"]
     merged = merge_strict(DATASETS[stored["data"]["layout"]].default_conf, data)
     assert all(merged[k] == v for k, v in data.items())

@@ -7,6 +7,7 @@ can be read, checked and documented without loading the datasets.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from ..config import list_field
 
@@ -41,6 +42,10 @@ class KittiConf:
     # evaluation of a reused satellite patch (pureacl.model.FrameLocalizer sat_reuse_m): the patch is cut
     # around a point this many metres from the prior, in a direction drawn per index; 0: around the prior
     patch_offset_m: float = 0.0
+    # the frame of T_gt and T_init: "world" (the vehicle's true pose) or "map" (the pose the satellite map
+    # shows: the world pose shifted by the map's misregistration, ROOT/logs/<drive>/meta.json "map_shift_m",
+    # which simulator worlds record). Train on "map": a network cannot see a map's shift, only learn places
+    truth: Literal["world", "map"] = "world"
 
 
 @dataclass

@@ -22,6 +22,7 @@ Timestamps are read as UTC and returned as seconds since the Unix epoch.
 from __future__ import annotations
 
 import calendar
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -351,6 +352,7 @@ class KittiCrossView(Dataset):
         else:
             self.entries = [parse_split_line(s) for s in split]
         self._drives: dict[tuple[str, str], KittiDrive] = {}
+        self._shifts: dict[str, tuple[float, float]] = {}
 
     def __len__(self) -> int:
         return len(self.entries)
@@ -367,6 +369,18 @@ class KittiCrossView(Dataset):
         if e.offsets is not None:
             return np.asarray(e.offsets, dtype=np.float64)
         return sample_offsets(1, self.conf["seed"], idx)[0]
+
+    def map_shift(self, drive: str) -> tuple[float, float]:
+        """The map's misregistration (E, N) in metres for a drive (``ROOT/logs/<drive>/meta.json``)."""
+        if drive not in self._shifts:
+            path = self.root / "logs" / drive / "meta.json"
+            meta = json.loads(path.read_text()) if path.is_file() else {}
+            if "map_shift_m" not in meta:
+                raise FileNotFoundError(
+                    f"truth: map needs the map's misregistration in {path} (key map_shift_m); simulator worlds "
+                    "record it (older ones: pureacl.sim.generate.backfill_map_shifts(ROOT)), real datasets do not")
+            self._shifts[drive] = (float(meta["map_shift_m"][0]), float(meta["map_shift_m"][1]))
+        return self._shifts[drive]
 
     def satmap_path(self, e: SplitEntry) -> Path:
         return self.root / "satmap" / e.date / e.drive / f"{e.frame:010d}.png"
@@ -412,6 +426,9 @@ class KittiCrossView(Dataset):
         sample = self._ground(e, drv)
         if self.conf["require_satellite"]:
             sample.update(self._satellite(e, oxts[0], T_gt, idx))
+        if self.conf["truth"] == "map":
+            shift = torch.tensor([*self.map_shift(e.drive), 0.0], dtype=T_gt.data.dtype)
+            T_gt, T_init = Pose2(T_gt.data + shift), Pose2(T_init.data + shift)
         stamps = drv.image_stamps()
         sample.update({
             "T_init": T_init.to(torch.float32),

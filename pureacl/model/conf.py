@@ -115,6 +115,14 @@ class LossConf:
     contrast_min_m: float = 1.0
     contrast_max_m: float = 5.0
     contrast_yaw_deg: float = 10.0
+    # > 0: InfoNCE of the descriptors, per level: each ground keypoint's feature must pick the satellite
+    # feature at its own true map position among those of the other keypoints (nce_points per sample;
+    # pairs closer than nce_min_sep_m on the map are not negatives). Rewards features that vary over the
+    # ground, which the pose losses alone do not (docs/RESULTS.md "The selection and the features")
+    nce_weight: float = 0.0
+    nce_temperature: float = 0.1
+    nce_points: int = 128
+    nce_min_sep_m: float = 2.0
 
 
 @dataclass

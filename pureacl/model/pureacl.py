@@ -24,7 +24,7 @@ from .backbone import UNet
 from .camera_fusion import fuse_levels
 from .conf import default_model_conf
 from .embedding import ground_embedding, satellite_embedding
-from .keypoints import candidate_mask, detect_keypoints, merged_confidence
+from .keypoints import candidate_mask, detect_keypoints, merged_confidence, sample_maps
 from .optimizer import (
     BasinResult,
     LevelProblem,
@@ -281,6 +281,12 @@ class PureACL(nn.Module):
                 out[f"contrast/{i}"] = F.softplus(lc["pab_alpha"] * (1 - c_k / c_gt.clamp(min=1e-9)[:, None])).mean(-1)
             out["contrast"] = sum(out[f"contrast/{i}"] for i in range(L))
             out["total"] = out["total"] + lc["contrast_weight"] * out["contrast"]
+        if lc["nce_weight"] > 0:
+            for i, prob in enumerate(pred["problems"]):
+                out[f"nce/{i}"] = descriptor_nce(prob, T_gt, lc["nce_points"], lc["nce_temperature"],
+                                                 lc["nce_min_sep_m"])
+            out["nce"] = sum(out[f"nce/{i}"] for i in range(L))
+            out["total"] = out["total"] + lc["nce_weight"] * out["nce"]
         if lc["ground_weight"] > 0 and "ground_mask" in batch:
             out["ground"] = ground_loss(pred["ground_levels"], batch["ground_mask"])
             out["total"] = out["total"] + lc["ground_weight"] * out["ground"]
@@ -362,6 +368,37 @@ def wrong_poses(T_gt: torch.Tensor, K: int, min_m: float, max_m: float, max_yaw:
         dyaw = (2 * torch.rand(B, device=T_gt.device, dtype=T_gt.dtype) - 1) * max_yaw
         out.append(T_gt.detach() + torch.stack([r * torch.cos(a), r * torch.sin(a), dyaw], -1))
     return out
+
+
+def descriptor_nce(problem: LevelProblem, T_gt: torch.Tensor, num_points: int, temperature: float,
+                   min_sep_m: float) -> torch.Tensor:
+    """Per-sample ``[B]`` symmetric InfoNCE between the ground keypoints' features ``f_grd [B, P, D]``
+    and the satellite features at their map positions under ``T_gt [B, 3]``.
+
+    Up to ``num_points`` valid keypoints per sample (drawn at random) form the candidates; the
+    positive of a keypoint is its own true position, the negatives are the other keypoints' positions
+    at least ``min_sep_m`` away on the map. Samples with fewer than two such points give 0.
+    """
+    sat = problem.sat
+    p_map = Pose2(T_gt).transform(body_to_plane(problem.p3D_body))          # [B, P, 2]
+    p2D = sat.camera.world2image(p_map)
+    f_sat = sample_maps(sat.maps[:, :sat.dim], p2D, padding="zeros")         # [B, P, D]
+    ok = problem.valid & sat.camera.in_image(p2D)
+    out = []
+    for b in range(p2D.shape[0]):
+        idx = ok[b].nonzero().squeeze(-1)
+        if idx.numel() < 2:
+            out.append(f_sat.new_zeros(()))
+            continue
+        idx = idx[torch.randperm(idx.numel(), device=idx.device)[:num_points]]
+        g, s = problem.f_grd[b, idx], f_sat[b, idx]                           # [M, D]
+        logits = g @ s.T / temperature
+        near = torch.cdist(p_map[b, idx], p_map[b, idx]) < min_sep_m
+        eye = torch.eye(idx.numel(), dtype=torch.bool, device=idx.device)
+        logits = logits.masked_fill(near & ~eye, float("-inf"))
+        target = torch.arange(idx.numel(), device=idx.device)
+        out.append(0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target)))
+    return torch.stack(out)
 
 
 def ground_loss(levels, ground_mask: torch.Tensor) -> torch.Tensor:

@@ -148,6 +148,14 @@ class TownAssets:
             self._sat = (img, cam)
         return self._sat
 
+    def map_shift_m(self) -> tuple[float, float]:
+        """The satellite map's misregistration (E, N) in metres: a world point appears in the map at its
+        ENU position plus this shift (``satellite.misregistration_m`` draws it per town)."""
+        img, cam = self.satellite()
+        d = cam.data.tolist()
+        half = d[0] * d[2] / 2
+        return float(d[5] - (-half + d[2] / 2)), float(d[6] - (half - d[2] / 2))
+
     def motion(self, spec: DriveSpec) -> Trajectory:
         """50-Hz ground-truth trajectory of a drive in this town (:func:`drive_motion`)."""
         return drive_motion(self.conf, self, spec)

@@ -90,6 +90,7 @@ def write_logs(root: Path, conf: dict, assets: TownAssets, spec: DriveSpec, rig:
                     "intrinsics": [c.data.tolist() for c in rig.cameras],
                     "extrinsics": [T.matrix().tolist() for T in rig.T_cam2body]},
         "tiles": {"folder": "tiles", "zoom": int(conf["satellite"]["zoom"])},
+        "map_shift_m": list(assets.map_shift_m()),
         "noise": {"gps": g, "odom": o, "odom_scale": float(odo["scale"]), "odom_yaw_rate_bias": float(odo["bias"])},
     }
     (d / "meta.json").write_text(json.dumps(meta, indent=1))
@@ -167,6 +168,27 @@ def write_mask(path: Path, out, cam: int) -> None:
     m[out.moving[cam]] = 3
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), m)
+
+
+def backfill_map_shifts(root: str | Path, progress: bool = True) -> dict[str, list[float]]:
+    """Write ``map_shift_m`` into every drive's ``logs/<drive>/meta.json`` of a world generated before the
+    simulator recorded it (rebuilding each town's satellite map from ``ROOT/sim_config.yaml``, which draws
+    the same shift); returns {drive: [dE, dN]}."""
+    root = Path(root)
+    conf = yaml.safe_load((root / "sim_config.yaml").read_text())
+    metas = sorted((root / "logs").glob("*/meta.json"))
+    shifts: dict[int, list[float]] = {}
+    out = {}
+    for path in tqdm(metas, desc="map shifts", disable=not progress, dynamic_ncols=True):
+        meta = json.loads(path.read_text())
+        town = int(meta["town"])
+        if "map_shift_m" not in meta:
+            if town not in shifts:
+                shifts[town] = list(make_assets(conf, town).map_shift_m())
+            meta["map_shift_m"] = shifts[town]
+            path.write_text(json.dumps(meta, indent=1))
+        out[path.parent.name] = meta["map_shift_m"]
+    return out
 
 
 def make_assets(conf: dict, town: int) -> TownAssets:

@@ -12,7 +12,7 @@ from typing import Any, Literal
 from ..config import list_field
 
 __all__ = ["TrainDataConf", "OptimConf", "TrainLoopConf", "OutputConf", "TrainConf",
-           "BaselineConf", "ConvergenceConf", "FigureConf", "EvalConf"]
+           "AugmentConf", "BaselineConf", "ConvergenceConf", "FigureConf", "EvalConf"]
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -41,6 +41,24 @@ class OptimConf:
 
 
 @dataclass
+class AugmentConf:
+    """Photometric augmentation of every training batch (:mod:`pureacl.train.augment`); half-widths of
+    log factors unless stated."""
+
+    enabled: bool = False
+    prob: float = 0.8                 # share of images re-coloured
+    satellite: bool = True            # also the satellite patch (its own draw)
+    brightness: float = 0.4           # exposure gain exp(U(-b, b)): about +-0.6 EV
+    white_balance: float = 0.1        # per-channel gains
+    contrast: float = 0.3
+    saturation: float = 0.4
+    gamma: float = 0.25
+    blur_prob: float = 0.3
+    blur_sigma: float = 1.2           # px, upper bound
+    noise: float = 0.02               # sigma upper bound, in [0, 1] units
+
+
+@dataclass
 class TrainLoopConf:
     batch_size: int = 4
     max_steps: int = 1000
@@ -55,6 +73,7 @@ class TrainLoopConf:
     threads: int = 0                  # torch intra-op threads, 0 = leave as is
     find_unused_parameters: bool = True
     progress: bool = True
+    augment: AugmentConf = field(default_factory=AugmentConf)
 
 
 @dataclass

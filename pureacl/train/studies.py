@@ -83,9 +83,10 @@ def load_for_eval(path: str | Path, model_override: Mapping[str, Any] | None = N
 
 
 def training_data_conf(extra: Mapping[str, Any]) -> dict:
-    """The dataset conf the model was trained with (image size, patch size, splits...), minus offsets."""
+    """The dataset conf the model was trained with (image size, patch size, splits...), minus offsets and
+    the frame of the labels (evaluation is against the world pose unless ``data.truth`` says otherwise)."""
     data = dict(training_data(extra).get("conf") or {})
-    for k in ("offset_ranges", "seed"):
+    for k in ("offset_ranges", "seed", "truth"):
         data.pop(k, None)
     return data
 

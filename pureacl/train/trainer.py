@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from ..config import dump_config, structured
+from .augment import augment_batch
 from .conf import TrainConf
 from .sampling import ResumableBatchSampler, SeededDataset, steps_per_epoch
 
@@ -302,7 +303,8 @@ def train(conf: Mapping[str, Any], hooks: TrainHooks, resume: str | Path | None 
     running: dict[str, float] = {}
     for batch in loader:
         ts = time.time()
-        values = _step(model, core, batch_to(batch, device), optim, float(conf["optim"]["grad_clip"]))
+        batch = augment_batch(batch_to(batch, device), t["augment"])
+        values = _step(model, core, batch, optim, float(conf["optim"]["grad_clip"]))
         sched.step()
         step += 1
         running = {k: 0.9 * running.get(k, v) + 0.1 * v for k, v in values.items()}

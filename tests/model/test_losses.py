@@ -1,13 +1,16 @@
-"""The optional training terms: on-ground supervision of O and the pose-contrast (sharpness) term."""
+"""The optional training terms: on-ground supervision of O, the pose-contrast (sharpness) term and the
+descriptor InfoNCE."""
 
 import math
 
 import pytest
 import torch
 
+from pureacl.geometry import OrthoCamera
 from pureacl.model import PureACL
 from pureacl.model.backbone import LevelOutput
-from pureacl.model.pureacl import ground_loss, wrong_poses
+from pureacl.model.optimizer import LevelProblem
+from pureacl.model.pureacl import descriptor_nce, ground_loss, wrong_poses
 
 SMALL = {"backbone": {"encoder_channels": [8, 8, 16, 16]}, "keypoints": {"num_per_camera": 64}}
 
@@ -52,4 +55,48 @@ def test_contrast_and_ground_terms_enter_the_total_with_gradients(build):
     expected = ref["total"] + out["contrast"] + 0.5 * out["ground"]
     torch.testing.assert_close(out["total"], expected, rtol=1e-4, atol=1e-5)
     out["total"].sum().backward()
+    assert model.backbone.parameters().__next__().grad.abs().sum() > 0
+
+
+def _nce_problem(build, shuffle: bool, P: int = 120):
+    """Keypoints whose ground features equal the satellite features at their true position (or, with
+    ``shuffle``, at another keypoint's position)."""
+    cam = OrthoCamera.centred(128, 128, 0.64, 0.0, 0.0, dtype=torch.float64)
+    cam = OrthoCamera(cam.data[None])
+    T_gt = torch.tensor([[0.7, -0.4, 0.1]], dtype=torch.float64)
+    prob = build.known_problem(T_gt, cam, wavelength=3.0, D=16, P=P)
+    if shuffle:
+        prob = LevelProblem(prob.p3D_body, prob.valid, prob.f_grd[:, torch.randperm(P)], prob.w_grd, prob.sat)
+    return prob, T_gt
+
+
+def test_descriptor_nce_rewards_features_that_match_at_the_true_position(build):
+    torch.manual_seed(0)
+    good, T_gt = _nce_problem(build, shuffle=False)
+    bad, _ = _nce_problem(build, shuffle=True)
+    l_good = descriptor_nce(good, T_gt, 64, 0.1, 0.5)
+    l_bad = descriptor_nce(bad, T_gt, 64, 0.1, 0.5)
+    assert l_good.shape == (1,)
+    assert float(l_good) < 1.0 < math.log(64) * 0.8 < float(l_bad)
+    # under a wrong pose the same features no longer pick their own positions
+    l_off = descriptor_nce(good, T_gt + torch.tensor([[2.0, 1.0, 0.2]], dtype=torch.float64), 64, 0.1, 0.5)
+    assert float(l_off) > float(l_good) + 1.0
+
+
+def test_descriptor_nce_drops_near_negatives_and_empty_samples(build):
+    torch.manual_seed(0)
+    prob, T_gt = _nce_problem(build, shuffle=False, P=40)
+    # every pair is "near": no negatives remain, so each row's softmax is its positive alone
+    assert float(descriptor_nce(prob, T_gt, 40, 0.1, 1e6)) == pytest.approx(0.0, abs=1e-9)
+    none = LevelProblem(prob.p3D_body, torch.zeros_like(prob.valid), prob.f_grd, prob.w_grd, prob.sat)
+    assert float(descriptor_nce(none, T_gt, 40, 0.1, 0.5)) == 0.0
+
+
+def test_nce_term_enters_the_total_with_gradients(build):
+    model = PureACL({**SMALL, "loss": {"nce_weight": 0.5}}).train()
+    b = build.make_batch(seed=3)
+    out = model.loss(model(b), b)
+    assert {"nce", "nce/0", "nce/1", "nce/2"} <= set(out)
+    assert float(out["nce"].detach()) > 0
+    (out["nce"]).sum().backward()
     assert model.backbone.parameters().__next__().grad.abs().sum() > 0

@@ -140,3 +140,36 @@ def test_cli_flags_map_to_config():
         build_conf(p.parse_args(["--out", "x", "gps.whit_sigma=1"]))
     shipped = build_conf(p.parse_args(["--config", "sim_default"]))
     assert shipped["splits"]["train_towns"] == 8 and shipped["rig"] == "front"
+
+
+def test_map_truth_is_the_world_pose_shifted_by_the_recorded_misregistration(front_root, small_conf, tmp_path):
+    import shutil
+
+    import torch
+
+    from pureacl.sim.generate import backfill_map_shifts, make_assets
+
+    d = front_root / "logs" / "2030_01_01_drive_0000_sync"
+    meta = json.loads((d / "meta.json").read_text())
+    shift = meta["map_shift_m"]
+    assets = make_assets(tiny_conf(small_conf, "front", "64x24"), meta["town"])
+    assert shift == pytest.approx(list(assets.map_shift_m()))
+    assert 0 < float(np.hypot(*shift)) < 5 * small_conf["satellite"]["misregistration_m"]
+    world = KittiCrossView(front_root, "train", {"sat_size": 128, "seed": 3})
+    mapped = KittiCrossView(front_root, "train", {"sat_size": 128, "seed": 3, "truth": "map"})
+    a, b = world[0], mapped[0]
+    step = torch.tensor([shift[0], shift[1], 0.0])
+    torch.testing.assert_close(b["T_gt"].data, a["T_gt"].data + step)
+    torch.testing.assert_close(b["T_init"].data, a["T_init"].data + step)   # the same offset from the label
+    torch.testing.assert_close(b["sat_image"], a["sat_image"])              # the same patch
+    # an older world without the record: a clear error, then the backfill restores the very same values
+    old = tmp_path / "old"
+    shutil.copytree(front_root, old)
+    for p in (old / "logs").glob("*/meta.json"):
+        m = json.loads(p.read_text())
+        m.pop("map_shift_m")
+        p.write_text(json.dumps(m))
+    with pytest.raises(FileNotFoundError, match="map_shift_m"):
+        KittiCrossView(old, "train", {"sat_size": 128, "truth": "map"})[0]
+    filled = backfill_map_shifts(old, progress=False)
+    assert filled["2030_01_01_drive_0000_sync"] == pytest.approx(shift)
