@@ -75,6 +75,10 @@ class BasinConf:
     temperature: float = 0.05
     max_points: int = 128
     level: int = 0   # 0 coarsest ... 2 finest
+    # where the LM starts: "best" (the best basin's grid pose) or "prior" (the prior itself; the search then
+    # only informs the covariance and the quality features, e.g. basin_shift_m). On a place unlike the
+    # training data the coarse landscape's best basin is often wrong (docs/RESULTS.md "Round 5")
+    start: Literal["best", "prior"] = "best"
 
 
 @dataclass

@@ -108,7 +108,8 @@ class PureACL(nn.Module):
             rec["image_size"] = [int(images.shape[-1]), int(images.shape[-2])]
         if rec["sat_size"] is None:
             rec["sat_size"] = int(sat_image.shape[-1])
-            rec["sat_mpp"] = float(sat_camera.mpp.reshape(-1)[0])
+            # rounded: a float32 camera would record 0.3199999928 for 0.32
+            rec["sat_mpp"] = round(float(sat_camera.mpp.reshape(-1)[0]), 6)
 
     @property
     def prior_free_satellite(self) -> bool:
@@ -193,7 +194,7 @@ class PureACL(nn.Module):
         its = torch.zeros(B, dtype=torch.long, device=images.device)
         basin = self.basin(problems[o["basin"]["level"]], T, st) if o["basin"]["enabled"] and not self.training \
             else None
-        if basin is not None:
+        if basin is not None and o["basin"]["start"] == "best":
             T = basin.T_best
         for i, prob in enumerate(problems):
             if o["detach_between_levels"]:

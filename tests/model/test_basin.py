@@ -89,6 +89,27 @@ def test_model_basin_option_and_inlier_features(build):
     assert bool(torch.isfinite(extra).all())
 
 
+def test_basin_start_prior_runs_the_lm_from_the_prior_and_keeps_the_basin_features(build):
+    conf = {"backbone": {"encoder_channels": [8, 8, 16, 16]}, "keypoints": {"num_per_camera": 64},
+            "optimizer": {"basin": {"enabled": True, "xy_m": 3.0, "xy_step_m": 1.5, "yaw_deg": 5.0,
+                                    "yaw_step_deg": 5.0}}}
+    b = build.make_batch(seed=5)
+    torch.manual_seed(0)
+    best = PureACL(conf).eval()
+    prior = PureACL({**conf, "optimizer": {"basin": {**conf["optimizer"]["basin"], "start": "prior"}}}).eval()
+    plain = PureACL({**conf, "optimizer": {"basin": {"enabled": False}}}).eval()
+    prior.load_state_dict(best.state_dict())
+    plain.load_state_dict(best.state_dict())
+    with torch.no_grad():
+        p_best, p_prior, p_plain = best(b), prior(b), plain(b)
+    # from the prior the LM ends where it ends without any search; the search still informs the quality
+    torch.testing.assert_close(p_prior["pose"].data, p_plain["pose"].data)
+    torch.testing.assert_close(p_prior["basin"].T_best, p_best["basin"].T_best)
+    assert {"basin_margin", "basin_shift_m"} <= set(p_prior["quality"])
+    shift = (p_prior["pose"].data[:, :2] - p_prior["basin"].T_best[:, :2]).norm(dim=-1)
+    torch.testing.assert_close(p_prior["quality"]["basin_shift_m"], shift)
+
+
 def test_basin_level_option_searches_the_chosen_level(build, monkeypatch):
     import pureacl.model.pureacl as mp
 

@@ -33,10 +33,11 @@ def test_training_records_the_input_and_the_checkpoint_keeps_it(build, tmp_path)
     model = PureACL(SMALL).train()
     b = build.make_batch(W=160, H=48, S=128)
     model(b)
-    assert model.conf["input"] == {"image_size": [160, 48], "sat_size": 128, "sat_mpp": pytest.approx(0.32)}
+    # recorded from a float32 camera, yet exactly the configured 0.32 (patch sizes are compared exactly)
+    assert model.conf["input"] == {"image_size": [160, 48], "sat_size": 128, "sat_mpp": 0.32}
     path = save_checkpoint(tmp_path / "m.pt", model)
     assert load_model(path).image_size == (160, 48)
-    assert native_patch(path) == (128, pytest.approx(0.32))
+    assert native_patch(path) == (128, 0.32)
     model(build.make_batch(W=320, H=96, S=256))  # later batches never overwrite the record
     assert model.conf["input"]["image_size"] == [160, 48]
 
