@@ -19,21 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion.drift import _events, _feed, confident_then_honest, drift_conf
+from fusion.drift import confident_then_honest, drift_conf, position_errors_online
 from fusion.drive import read_drive
-from fusion.engine import FusionEngine
 from fusion.synthetic import write_synthetic_drive
 
 AFTER_S = (0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0)
 
 
 def run(drive, vis, conf: dict, switch_s: float) -> dict:
-    eng, err = FusionEngine(conf, drive.origin), {}
-    for e in _events(drive, vis, 0.3):
-        _feed(eng, e[3], e[4])
-        if e[3] == "frame" and eng.initialized:
-            k = len(eng.stamps) - 1
-            err[k] = float(np.linalg.norm(eng.estimate(k)[0][:2] - drive.gt_pose[k, :2]))
+    eng, err = position_errors_online(drive, vis, conf, 0.3)
     t = drive.gt_stamp - drive.gt_stamp[0]
     at = {f"{a:g}s": err[int(np.argmin(np.abs(t - switch_s - a)))] for a in AFTER_S}
     late = [v for k, v in err.items() if t[k] >= switch_s + 5.0]

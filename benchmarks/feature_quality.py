@@ -5,10 +5,10 @@
 
 Per frame, from the truth (no LM involved):
 
-- **occluders**: the share of the selected keypoints (and, ``occluder_weight_share``, of their finest-level
-  LM weight V * O) (VOKD, valid ones) whose pixel is not ground
-  plane in the dataset's occluder mask (``masks/`` of a simulator dataset, or hand-drawn road masks
-  in the same format). Frames without a mask are left out of that figure;
+- **occluders**: the share of the selected keypoints (VOKD, valid ones), and of their finest-level LM weight
+  V * O (``occluder_weight_share``, one camera), whose pixel is not ground plane in the dataset's occluder
+  mask (``masks/`` of a simulator dataset, or hand-drawn road masks in the same format). Frames without a
+  mask are left out of that figure;
 - **feature spread**: over the valid below-horizon pixels of the finest ground level, the mean
   per-channel standard deviation of the unit feature vectors (an even spread over the sphere would
   give about ``1/sqrt(D)``) and the mean cosine of a pixel's feature to the frame's mean feature;
@@ -57,10 +57,9 @@ def frame_stats(model, batch: dict) -> dict[str, float]:
         known = kp.valid & (label >= 0)
         if bool(known.any()):
             out["occluder_share"] = float(((label == 0) & known).sum() / known.sum())
-            w = pred["problems"][-1].w_grd.reshape(label.shape) if pred["problems"][-1].w_grd.numel() == label.numel() \
-                else None       # the finest level's LM weight (V * O) of each keypoint, same order for one camera
-            if w is not None:
-                wk = w * known
+            w = pred["problems"][-1].w_grd    # the finest level's LM weight (V * O), in keypoint order
+            if w.numel() == label.numel():      # one camera: one weight per keypoint
+                wk = w.reshape(label.shape) * known
                 out["occluder_weight_share"] = float((wk * (label == 0)).sum() / wk.sum().clamp(min=1e-12))
     lv = pred["ground_levels"][-1]
     M, D, h, w = lv.feat.shape

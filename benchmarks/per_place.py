@@ -4,8 +4,9 @@
 [--checkpoint CKPT] [--json OUT]``
 
 Each frame's place is its drive's ``logs/<drive>/meta.json`` town, named by ``sim_config.yaml``
-``photo.places``. PureACL runs as ``pureacl eval`` runs it (the checkpoint's own inference settings,
-frozen offsets of the split), IPM + NCC with its defaults on the same frames. Errors are against the
+``photo.places``. PureACL, IPM + NCC (its defaults) and the prior run through ``pureacl eval``'s own
+:func:`~pureacl.train.evaluate.run_model` / ``run_baseline`` on the same frames (the checkpoint's inference
+settings, the split's frozen offsets). Errors are against the
 world pose (``data.truth`` is not set).
 """
 
@@ -13,25 +14,15 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import torch
 import yaml
 
-from pureacl.geometry import Pose2
-from pureacl.model import localize
-from pureacl.train.baseline import ipm_ncc_localize
-from pureacl.train.evaluate import loader
-from pureacl.train.metrics import frame_errors
+from pureacl.train.baseline import baseline_fn
+from pureacl.train.evaluate import initial_results, run_baseline, run_model
 from pureacl.train.studies import DEFAULT_EVAL_CONF, checkpoint_for, eval_dataset, load_for_eval
-
-
-def _abs_errors(T: Pose2, T_gt: Pose2) -> np.ndarray:
-    """``[B, 3]`` absolute lateral, longitudinal (m) and yaw (deg) errors."""
-    e = frame_errors(Pose2(T.data.double()), T_gt)
-    return np.stack([np.abs(e["lateral"]), np.abs(e["longitudinal"]), np.abs(e["yaw"])], -1)
 
 
 def per_place(root: str | Path, split: str, checkpoint: str | None = None) -> dict[str, dict[str, dict]]:
@@ -40,27 +31,22 @@ def per_place(root: str | Path, split: str, checkpoint: str | None = None) -> di
     places = yaml.safe_load((root / "sim_config.yaml").read_text())["photo"]["places"]
     model, extra = load_for_eval(checkpoint_for(checkpoint, "front"))
     ds = eval_dataset(root, "kitti", split, extra, DEFAULT_EVAL_CONF)
-    errs: dict[str, dict[str, list[np.ndarray]]] = defaultdict(lambda: defaultdict(list))
-    towns: dict[str, int] = {}
-    for b in loader(ds):
-        drive = b["meta"][0]["drive"]
-        if drive not in towns:
-            towns[drive] = int(json.loads((root / "logs" / drive / "meta.json").read_text())["town"])
-        place = places[towns[drive]]
-        a = (b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"])
-        errs[place]["PureACL"].append(_abs_errors(localize(model, *a, b["T_init"]).pose, b["T_gt"]))
-        errs[place]["IPM + NCC"].append(_abs_errors(ipm_ncc_localize(*a, b["T_init"]), b["T_gt"]))
-        errs[place]["initial pose"].append(_abs_errors(b["T_init"], b["T_gt"]))
+    res = run_model(model, ds, progress=False)
+    methods = {"PureACL": res, "IPM + NCC": run_baseline(baseline_fn(), ds, progress=False),
+               "initial pose": initial_results(res)}
+    drives = [name.split("/")[1] for name in res.names]      # names: <date>/<drive>/<frame>.png
+    town = {d: int(json.loads((root / "logs" / d / "meta.json").read_text())["town"]) for d in set(drives)}
+    place = np.array([places[town[d]] for d in drives])
     out: dict[str, dict[str, dict]] = {}
-    for place, methods in errs.items():
-        out[place] = {}
-        for name, chunks in methods.items():
-            v = np.concatenate(chunks)
-            out[place][name] = {"frames": len(v), "lateral_median": float(np.median(v[:, 0])),
-                                "lateral_r1": float(np.mean(v[:, 0] <= 1)),
-                                "longitudinal_median": float(np.median(v[:, 1])),
-                                "longitudinal_r1": float(np.mean(v[:, 1] <= 1)),
-                                "yaw_median": float(np.median(v[:, 2]))}
+    for name, r in methods.items():
+        e = r.errors()
+        lat, lon, yaw = np.abs(e["lateral"]), np.abs(e["longitudinal"]), np.abs(e["yaw"])
+        for p in dict.fromkeys(place):
+            m = place == p
+            out.setdefault(str(p), {})[name] = {
+                "frames": int(m.sum()), "lateral_median": float(np.median(lat[m])),
+                "lateral_r1": float(np.mean(lat[m] <= 1)), "longitudinal_median": float(np.median(lon[m])),
+                "longitudinal_r1": float(np.mean(lon[m] <= 1)), "yaw_median": float(np.median(yaw[m]))}
     return out
 
 

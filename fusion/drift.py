@@ -108,6 +108,19 @@ def _events(drive: Drive, visual: list[dict] | None, delay: float) -> list[tuple
     return [heapq.heappop(ev) for _ in range(len(ev))]
 
 
+def position_errors_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay: float = 0.3
+                           ) -> tuple[FusionEngine, dict[int, float]]:
+    """Replay and read each frame's online position error (m) as soon as the frame is added, once the
+    engine is initialised: {frame index: error}. The engine is returned for its stats."""
+    eng, err = FusionEngine(engine_conf, drive.origin), {}
+    for e in _events(drive, visual, delay):
+        _feed(eng, e[3], e[4])
+        if e[3] == "frame" and eng.initialized:
+            k = len(eng.stamps) - 1
+            err[k] = float(np.linalg.norm(eng.estimate(k)[0][:2] - drive.gt_pose[k, :2]))
+    return eng, err
+
+
 def run_online(drive: Drive, visual: list[dict] | None, engine_conf: dict, delay: float,
                closed_loop: ClosedLoop | None = None) -> tuple[np.ndarray, np.ndarray, FusionEngine]:
     """Replay; the online estimate of frame k is read once the clock passes ``t_k + delay``.

@@ -142,6 +142,7 @@ class TownAssets:
             img = cv2.resize(img, (n, n), interpolation=cv2.INTER_AREA)
             img = jpeg(img, c["jpeg_quality"])
             shift = rng.normal(0, c["misregistration_m"], 2)
+            self._shift = (float(shift[0]), float(shift[1]))
             half = n * mpp / 2  # pixel (0, 0) centre images ENU (-half + mpp/2, half - mpp/2) + shift
             cam = OrthoCamera(torch.tensor([n, n, mpp, 0.0, 0.0, -half + mpp / 2 + shift[0],
                                             half - mpp / 2 + shift[1]], dtype=torch.float64))
@@ -151,10 +152,8 @@ class TownAssets:
     def map_shift_m(self) -> tuple[float, float]:
         """The satellite map's misregistration (E, N) in metres: a world point appears in the map at its
         ENU position plus this shift (``satellite.misregistration_m`` draws it per town)."""
-        img, cam = self.satellite()
-        d = cam.data.tolist()
-        half = d[0] * d[2] / 2
-        return float(d[5] - (-half + d[2] / 2)), float(d[6] - (half - d[2] / 2))
+        self.satellite()
+        return self._shift
 
     def motion(self, spec: DriveSpec) -> Trajectory:
         """50-Hz ground-truth trajectory of a drive in this town (:func:`drive_motion`)."""

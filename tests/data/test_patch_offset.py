@@ -12,17 +12,9 @@ from pureacl.geometry import camera_extrinsics
 
 
 @pytest.fixture(scope="module")
-def root(tmp_path_factory):
+def root(tmp_path_factory, one_frame_kitti):
     root = tmp_path_factory.mktemp("kitti")
-    W, H = 320, 96
-    K = [[160.0, 0, 159.5], [0, 160.0, 47.5], [0, 0, 1]]
-    rng = np.random.default_rng(0)
-    with KittiLayoutWriter(root, "2011_09_26", "2011_09_26_drive_0001_sync", K, (W, H),
-                           camera_extrinsics(0.0, 1.65), 1.65) as w:
-        oxts = [49.0, 8.4, 110.0, 0, 0, 0.3] + [0.0] * 17 + [0.1, 0.1, 4, 10, 5, 5, 6]
-        w.add_frame(0, rng.integers(0, 255, (H, W, 3), dtype=np.uint8), oxts, 1.3e9,
-                    rng.integers(0, 255, (512, 512, 3), dtype=np.uint8))
-    write_split(root, "test", ["2011_09_26/2011_09_26_drive_0001_sync/0000000000.png"])
+    one_frame_kitti(root, 320, 96, seed=0)
     return root
 
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from fusion.drift import _events, _feed, confident_then_honest, drift_conf, simulate_visual
+from fusion.drift import confident_then_honest, drift_conf, position_errors_online, simulate_visual
 from fusion.drive import read_drive
-from fusion.engine import FusionEngine, default_conf
+from fusion.engine import default_conf
 from fusion.gate import Measurement
 from fusion.initializer import Divergence
 from fusion.stats import chi2_ppf
@@ -68,13 +68,7 @@ def _confident_then_honest(drive):
 
 
 def _run(drive, vis, conf):
-    eng, err = FusionEngine(conf, drive.origin), {}
-    for e in _events(drive, vis, 0.3):
-        _feed(eng, e[3], e[4])
-        if e[3] == "frame" and eng.initialized:
-            k = len(eng.stamps) - 1
-            err[k] = float(np.linalg.norm(eng.estimate(k)[0][:2] - drive.gt_pose[k, :2]))
-    return eng, err
+    return position_errors_online(drive, vis, conf, 0.3)
 
 
 def _error_at(drive, err, t):

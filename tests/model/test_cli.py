@@ -6,26 +6,11 @@ import numpy as np
 import torch
 
 from pureacl.cli import main
-from pureacl.data.kitti import KittiLayoutWriter, write_split
-from pureacl.geometry import camera_extrinsics
 from pureacl.model import PureACL, save_checkpoint
 
 
-def _one_frame_dataset(root, W: int, H: int, seed: int) -> list[list[float]]:
-    """A one-frame KITTI-layout split ``test`` with random images; returns K (focal W/2, centred)."""
-    K = [[W / 2, 0, (W - 1) / 2], [0, W / 2, (H - 1) / 2], [0, 0, 1]]
-    rng = np.random.default_rng(seed)
-    with KittiLayoutWriter(root, "2011_09_26", "2011_09_26_drive_0001_sync", K, (W, H),
-                           camera_extrinsics(0.0, 1.65), 1.65) as w:
-        oxts = [49.0, 8.4, 110.0, 0, 0, 0.3] + [0.0] * 17 + [0.1, 0.1, 4, 10, 5, 5, 6]
-        w.add_frame(0, rng.integers(0, 255, (H, W, 3), dtype=np.uint8), oxts, 1.3e9,
-                    rng.integers(0, 255, (512, 512, 3), dtype=np.uint8))
-    write_split(root, "test", ["2011_09_26/2011_09_26_drive_0001_sync/0000000000.png"])
-    return K
-
-
-def test_localize_cli_writes_png_and_json(tmp_path, capsys):
-    _one_frame_dataset(tmp_path / "kitti", 640, 192, seed=0)
+def test_localize_cli_writes_png_and_json(tmp_path, capsys, one_frame_kitti):
+    one_frame_kitti(tmp_path / "kitti", 640, 192, seed=0)
     torch.manual_seed(0)  # an untrained model: one LM iteration per level keeps the estimate near the patch
     model = PureACL({"backbone": {"encoder_channels": [8, 8, 16, 16]}, "optimizer": {"iterations": 1}})
     data_conf = {"image_size": [320, 96], "sat_mpp": 0.32}
@@ -43,7 +28,7 @@ def test_localize_cli_writes_png_and_json(tmp_path, capsys):
     assert summary["quality"]["iterations"] <= 3 and summary["initial"][:2] == [0.0, 0.0]
 
 
-def test_localize_goes_through_the_frame_localizer_with_the_samples_patch(tmp_path):
+def test_localize_goes_through_the_frame_localizer_with_the_samples_patch(tmp_path, one_frame_kitti):
     """`pureacl localize`'s path (the one frame localizer on a dataset sample) gives the direct model call's pose,
     to the uint8 quantisation of the satellite patch."""
     from pureacl.data.kitti import KittiCrossView
@@ -52,7 +37,7 @@ def test_localize_goes_through_the_frame_localizer_with_the_samples_patch(tmp_pa
     from pureacl.model.frame import FixedPatch, images_from_sample, rig_from_sample
 
     W, H = 320, 96
-    K = _one_frame_dataset(tmp_path / "kitti", W, H, seed=1)
+    K = one_frame_kitti(tmp_path / "kitti", W, H, seed=1)
     sample = KittiCrossView(tmp_path / "kitti", "test", {"seed": 0})[0]
     rig = rig_from_sample(sample)
     assert rig.names == sample["camera_names"] and rig.size[rig.names[0]] == (W, H)

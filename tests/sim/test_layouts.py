@@ -5,16 +5,18 @@ import copy
 import csv
 import filecmp
 import json
+import shutil
 
 import numpy as np
 import pytest
+import torch
 
 from pureacl.config import merge_strict
 from pureacl.data.ford import FordCrossView
 from pureacl.data.kitti import KittiCrossView, read_split
 from pureacl.data.tiles import TileSource
 from pureacl.geometry import GeoOrigin
-from pureacl.sim.generate import generate
+from pureacl.sim.generate import backfill_map_shifts, generate, make_assets
 
 TINY = {"splits": {"train_towns": 1, "test_towns": 1, "drives_per_town": 1, "frames_per_drive": 3,
                    "val_frames": 2, "same_area_frames": 2}}
@@ -143,12 +145,6 @@ def test_cli_flags_map_to_config():
 
 
 def test_map_truth_is_the_world_pose_shifted_by_the_recorded_misregistration(front_root, small_conf, tmp_path):
-    import shutil
-
-    import torch
-
-    from pureacl.sim.generate import backfill_map_shifts, make_assets
-
     d = front_root / "logs" / "2030_01_01_drive_0000_sync"
     meta = json.loads((d / "meta.json").read_text())
     shift = meta["map_shift_m"]
