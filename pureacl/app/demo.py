@@ -276,7 +276,7 @@ def replay_and_collect(conf: dict, svc_conf: dict, drive: Path, endpoint: str, p
                 try:
                     box["stats"] = replay_drive(drive, rate=conf["replay"]["rate"], session=session, prefix=PREFIX,
                                                 vehicle=VEHICLE, encoding=conf["replay"]["encoding"],
-                                                stop_event=stop)
+                                                lockstep=conf["replay"]["lockstep"], stop_event=stop)
                 except BaseException as e:  # noqa: BLE001 - re-raised in the main thread
                     box["error"] = e
 

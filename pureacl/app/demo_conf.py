@@ -65,6 +65,9 @@ class DemoReplayConf:
     rate: float = 1.0  # x real time (0: no waits)
     encoding: Literal["png", "jpeg", "rgb8"] = "png"
     drain_timeout_s: float = 60.0
+    # wait for the service to handle each frame before publishing the next (no frame dropped, whatever the
+    # machine's speed; the rate still caps it); false: real time, the service drops the frames it cannot keep up with
+    lockstep: bool = False
 
 
 @dataclass

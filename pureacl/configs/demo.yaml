@@ -28,6 +28,7 @@ replay:
   rate: 1.0                 # times real time (0: as fast as possible); the service drops frames it cannot keep up with
   encoding: png             # send the simulator's PNG files as they are
   drain_timeout_s: 60.0
+  lockstep: false           # true: publish a frame only once the service handled the last (nothing dropped)
 report:
   enabled: true
   zoom_half_m: 20.0         # half width of the zoomed map panel

@@ -36,8 +36,9 @@ def _children() -> list[int]:
 def test_tiny_demo_end_to_end(tmp_path, capsys, shipped_front):
     before = set(_children())
     out = tmp_path / "out"
+    # lockstep: every frame is handled on a machine of any speed (real time drops frames on a loaded one)
     rc = cli.main(["demo", "--tiny", "--out", str(out), "--checkpoint", str(shipped_front), "--no-progress",
-                   f"data.root={tmp_path / 'towns'}"])
+                   f"data.root={tmp_path / 'towns'}", "replay.lockstep=true"])
     printed = capsys.readouterr().out
     assert rc == 0, printed
     res = json.loads((out / "results.json").read_text())
@@ -49,7 +50,8 @@ def test_tiny_demo_end_to_end(tmp_path, capsys, shipped_front):
         assert r["method"] in printed
     assert res["rows"][0]["ate_m"] < 20  # GPS only: the simulator's few-metre noise, matched to the right stamps
     # the service really ran over zenoh: frames published, processed, fused poses received
-    assert res["published"] == 41 and 0 < res["processed"] <= res["published"] and res["fused"] > 0
+    assert res["published"] == res["processed"] == res["fused"] == 41 and res["dropped"] == 0
+    assert res["visual"] > 0
     # one self-contained report with the four figures embedded
     report = Path(res["report"])
     assert report.exists() and str(report) in printed
