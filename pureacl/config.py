@@ -19,6 +19,7 @@ import collections.abc
 import copy
 import dataclasses
 import functools
+import re
 import types
 import typing
 from collections.abc import Mapping, Sequence
@@ -31,7 +32,7 @@ from .errors import ConfigError
 from .paths import CONFIG_DIR
 
 __all__ = ["ConfigError", "OpenSection", "open_section", "Section", "structured", "typed", "schema_dict", "list_field",
-           "merge_strict", "parse_overrides", "load_config",
+           "merge_strict", "parse_overrides", "load_config", "load_yaml",
            "resolve_config_path", "dump_config"]
 
 
@@ -110,6 +111,26 @@ def _check_type(default: Any, value: Any, where: str) -> None:
             raise ConfigError(f"config key {where!r} expects a number; got {type(value).__name__} {value!r}")
 
 
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader with YAML 1.2 floats: ``2e-4`` and ``1E5`` are numbers (YAML 1.1, which PyYAML
+    follows, requires a dot and a signed exponent, so it reads them as strings)."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+                   |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+                   |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+                   |[-+]?\.(?:inf|Inf|INF)
+                   |\.(?:nan|NaN|NAN))$""", re.X),
+    list("-+0123456789."))
+
+
+def load_yaml(stream: Any) -> Any:
+    """``yaml.safe_load`` with YAML 1.2 floats (``2e-4`` is a float): every config file and override."""
+    return yaml.load(stream, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+
+
 def parse_overrides(items: Sequence[str]) -> dict:
     """``["a.b=1", "c=[1,2]"]`` -> nested dict; values are parsed as YAML scalars/lists."""
     out: dict = {}
@@ -121,7 +142,7 @@ def parse_overrides(items: Sequence[str]) -> dict:
         parts = key.strip().split(".")
         for p in parts[:-1]:
             node = node.setdefault(p, {})
-        node[parts[-1]] = yaml.safe_load(raw)
+        node[parts[-1]] = load_yaml(raw)
     return out
 
 
@@ -142,7 +163,7 @@ def load_config(defaults: Mapping[str, Any], path: str | Path | None = None,
     conf = copy.deepcopy(defaults) if isinstance(defaults, Section) else copy.deepcopy(dict(defaults))
     if path is not None:
         with open(resolve_config_path(path)) as f:
-            conf = merge_strict(conf, yaml.safe_load(f) or {})
+            conf = merge_strict(conf, load_yaml(f) or {})
     return merge_strict(conf, parse_overrides(overrides))
 
 

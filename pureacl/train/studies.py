@@ -293,7 +293,8 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
 
 
 def _dump_features(path: str | Path, splits: Mapping[str, tuple[FrameResults, torch.Tensor]]) -> None:
-    """``{split}_{feature}`` [F] for every feature the quality dicts allow, ``{split}_error`` [F, 3]."""
+    """``{split}_{feature}`` [F] for every feature the quality dicts allow, ``{split}_lm_cov`` and
+    ``{split}_basin_cov`` [F, 3, 3] where present, ``{split}_error`` [F, 3]."""
     arrays = {}
     for split, (res, err) in splits.items():
         q = {n: torch.as_tensor(v) for n, v in res.quality.items()}
@@ -302,6 +303,9 @@ def _dump_features(path: str | Path, splits: Mapping[str, tuple[FrameResults, to
                 arrays[f"{split}_{name}"] = fn(q).numpy()
             except KeyError:                 # e.g. no basin search: no basin features
                 continue
+        for name in ("lm_cov", "basin_cov"):   # [F, 3, 3], for fitting other covariance forms offline
+            if name in res.quality:
+                arrays[f"{split}_{name}"] = np.asarray(res.quality[name], np.float64)
         arrays[f"{split}_error"] = err.numpy()
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     np.savez(path, **arrays)

@@ -37,6 +37,20 @@ def test_open_sections_dump_and_pickle_as_plain_dicts(tmp_path):
     assert load_config({"extra": open_section()}, tmp_path / "c.yaml") == {"extra": {"a": 1}}
 
 
+def test_exponent_floats_without_a_dot_are_numbers(tmp_path):
+    """YAML 1.2 floats (``2e-4``), which PyYAML's YAML 1.1 resolver leaves as strings."""
+    conf = load_config(DEFAULTS, overrides=["lr=2e-4"])
+    assert conf["lr"] == pytest.approx(2e-4) and isinstance(conf["lr"], float)
+    assert parse_overrides(["a=1E5", "b=-3e-2", "c=[1e-3, 2]", "d=7", "e=1e", "f=.5"]) == {
+        "a": 1e5, "b": -0.03, "c": [1e-3, 2], "d": 7, "e": "1e", "f": 0.5}
+    p = tmp_path / "c.yaml"
+    p.write_text("lr: 5e-4\n")
+    assert load_config(DEFAULTS, p)["lr"] == pytest.approx(5e-4)
+    import yaml
+
+    assert yaml.safe_load("x: 2e-4")["x"] == "2e-4"  # PyYAML's own loader is left as it is
+
+
 def test_yaml_file(tmp_path):
     p = tmp_path / "c.yaml"
     p.write_text("model:\n  levels: 2\n")
