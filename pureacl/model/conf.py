@@ -133,8 +133,9 @@ class LossConf:
 class UncertaintyConf:
     """The calibrated uncertainty (``pureacl eval --study calibrate``): ``quality.inlier_prob`` p =
     sigmoid(inlier_coef . features + inlier_bias) over the inlier features (an empty coef: no inlier model,
-    p = 1) and cov_map = cov_scale * Sigma_LM + basin_weight * Sigma_basin + outlier_weight * (1 - p) *
-    diag(outlier_cov)."""
+    p = 1) and cov_map = s * (cov_scale * Sigma_LM + basin_weight * Sigma_basin) + outlier_weight * (1 - p) *
+    diag(outlier_cov), with the per-frame scale s = exp(scale_coef . features + scale_bias) over the same
+    features (an empty scale_coef: s = 1)."""
 
     basin_weight: float = 0.0
     outlier_weight: float = 0.0
@@ -142,6 +143,8 @@ class UncertaintyConf:
     inlier_coef: list[float] = list_field()
     inlier_bias: float = 0.0
     inlier_features: list[str] = list_field()   # names (INLIER_FEATURE_FNS) of inlier_coef; []: INLIER_FEATURES
+    scale_coef: list[float] = list_field()      # over inlier_features (raw units), the heteroscedastic form
+    scale_bias: float = 0.0
 
 
 @dataclass

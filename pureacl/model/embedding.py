@@ -54,17 +54,28 @@ def satellite_embedding(sat_camera: OrthoCamera, T_init: Pose2, size: tuple[int,
                         max_distance: float = 200.0, sat_height: float = -1.0) -> torch.Tensor:
     """Embedding of satellite patches relative to the initial pose.
 
+    The patch is a north-up grid, so a pixel's offset in the initial body frame is a sum of one term of its
+    column and one of its row: computed as that outer sum ([B, W] and [B, H]), not pixel by pixel through
+    :meth:`OrthoCamera.image2world` (the same values to float rounding, a third of the time at 256 px).
+
     Args:
         sat_camera: [B] satellite cameras; T_init: [B] initial ``T_body2map``; size: (H, W).
     Returns:
         [B, 3, H, W] embedding.
     """
     h, w = size
-    p2D = pixel_grid(w, h, sat_camera.data.dtype, sat_camera.data.device)
-    p2D = p2D.expand(*sat_camera.data.shape[:-1], *p2D.shape)
-    p_map = sat_camera.image2world(p2D)  # [B, HW, 2]
-    d = T_init.inv().transform(p_map)  # planar body frame of the initial pose
-    dist = d.norm(dim=-1)
-    heading = d[..., 0] / dist.clamp(min=EPS)
-    emb = torch.stack([heading, dist / max_distance, torch.full_like(dist, sat_height)], -2)
-    return emb.reshape(*emb.shape[:-1], h, w)
+    cam, T = sat_camera.data, T_init.data.to(sat_camera.data.dtype)
+    lead = cam.shape[:-1]
+    cam, T = cam.reshape(-1, cam.shape[-1]), T.reshape(-1, 3)
+    sc = OrthoCamera(cam)
+    u = torch.arange(w, dtype=cam.dtype, device=cam.device)
+    v = torch.arange(h, dtype=cam.dtype, device=cam.device)
+    east = sc.origin[:, :1] + (u - sc.c[:, :1]) * sc.mpp[:, None] - T[:, :1]     # [B, W] map E - t_E
+    north = sc.origin[:, 1:] - (v - sc.c[:, 1:]) * sc.mpp[:, None] - T[:, 1:2]   # [B, H] map N - t_N
+    cos, sin = T[:, 2:].cos(), T[:, 2:].sin()
+    dx = (cos * east)[:, None, :] + (sin * north)[:, :, None]                   # [B, H, W] body x (forward)
+    dy = (-sin * east)[:, None, :] + (cos * north)[:, :, None]                  # body y
+    dist = torch.sqrt(dx * dx + dy * dy)
+    heading = dx / dist.clamp(min=EPS)
+    emb = torch.stack([heading, dist / max_distance, torch.full_like(dist, sat_height)], 1)
+    return emb.reshape(*lead, 3, h, w)

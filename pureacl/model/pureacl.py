@@ -129,9 +129,24 @@ class PureACL(nn.Module):
         e = self.conf["embedding"]
         grd_in = images.flatten(0, 1)
         if e["enabled"]:
-            emb_g = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
-            grd_in = torch.cat([grd_in, emb_g.flatten(0, 1)], 1)
+            grd_in = torch.cat([grd_in, self._ground_embedding(cameras, T_cam2body, H, W).flatten(0, 1)], 1)
         return self.backbone(grd_in)
+
+    def _ground_embedding(self, cameras: Camera, T_cam2body: Pose3, H: int, W: int) -> torch.Tensor:
+        """``[B, N, 3, H, W]`` :func:`ground_embedding`. It depends on the calibration alone, so without gradients
+        the last few are kept, keyed by their exact values (a rig's frames reuse one: ~3.5 ms per front frame)."""
+        e = self.conf["embedding"]
+        if torch.is_grad_enabled():
+            return ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
+        key = (H, W, e["max_distance"], e["no_ground_value"], str(cameras.data.device), cameras.data.dtype,
+               torch.is_inference_mode_enabled(), *(t.detach().cpu().numpy().tobytes()
+                                                    for t in (cameras.data, T_cam2body.R, T_cam2body.t)))
+        cache = self.__dict__.setdefault("_ground_emb_cache", {})
+        if key not in cache:
+            if len(cache) >= 4:
+                cache.pop(next(iter(cache)))
+            cache[key] = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
+        return cache[key]
 
     def satellite_levels(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2):
         """SAFCE on the satellite patch ``[B, 3, S, S]``, with its embedding relative to ``T_init``
@@ -240,8 +255,14 @@ class PureACL(nn.Module):
         finite = torch.isfinite(cov).flatten(1).all(1)[:, None, None]
         if u["basin_weight"] > 0:
             cov = torch.where(finite, cov + u["basin_weight"] * basin.cov.to(cov), cov)
+        x = inlier_features(quality, u["inlier_features"] or INLIER_FEATURES) \
+            if u["inlier_coef"] or u["scale_coef"] else None
+        if u["scale_coef"]:      # the per-frame scale of the heteroscedastic form
+            coef = torch.as_tensor(u["scale_coef"], dtype=x.dtype, device=x.device)
+            scale = torch.exp((x @ coef + u["scale_bias"]).clamp(-40, 40)).to(cov)
+            quality["cov_inflation"] = scale
+            cov = torch.where(finite, cov * scale[:, None, None], cov)
         if u["inlier_coef"]:
-            x = inlier_features(quality, u["inlier_features"] or INLIER_FEATURES)
             coef = torch.as_tensor(u["inlier_coef"], dtype=x.dtype, device=x.device)
             p = torch.sigmoid(x @ coef + u["inlier_bias"])
             quality["inlier_prob"] = p

@@ -145,6 +145,80 @@ def fit_covariance_mix(errors: torch.Tensor, cov_lm: torch.Tensor, cov_basin: to
     return table[f"{b},{c}"]["k"], b, c, table
 
 
+HETERO_BASIN_WEIGHTS = (0.0, 0.25, 1.0, 2.0, 4.0, 8.0)
+
+
+def fit_covariance_hetero(errors: torch.Tensor, cov_lm: torch.Tensor, cov_basin: torch.Tensor, X: np.ndarray,
+                          cov_outlier: torch.Tensor | None = None, l2: float = 1e-2) -> dict:
+    """``Σ_i = exp(coef . x_i + bias) (Σ_LM,i + b Σ_basin,i) + c Σ_out,i``, fitted by Gaussian maximum likelihood.
+
+    A per-frame scale from the quality features ``x_i`` (the heteroscedastic part: tight where the features say
+    the fix is good, wide where they say it is not) and an outlier term (``cov_outlier``: e.g. the outlier
+    covariance times the frame's outlier probability). For each ``b`` of :data:`HETERO_BASIN_WEIGHTS` the
+    coefficients, bias and ``c`` minimise the mean negative log-likelihood ``(NEES_i + log det Σ_i) / 2`` (plus
+    ``l2`` on the standardised coefficients); the ``b`` of the lowest likelihood wins. At the optimum the mean
+    NEES of the fitted frames is 3 (the bias's stationarity condition without the outlier term).
+
+    Args:
+        errors: [F, 3]; cov_lm, cov_basin, cov_outlier: [F, 3, 3]; X: [F, D] features (raw units).
+    Returns:
+        ``{"b", "coef" [D] (raw units), "bias", "c", "nll", "table": {b: {"nll", "mean_nees", "inside_95"}}}``.
+    """
+    X = np.asarray(X, np.float64)
+    mu, sd = X.mean(0), X.std(0)
+    sd = np.where(sd > 1e-9, sd, 1.0)
+    Z = torch.as_tensor((X - mu) / sd)
+    E = torch.as_tensor(errors, dtype=torch.float64)
+    out = torch.zeros_like(cov_lm, dtype=torch.float64) if cov_outlier is None else cov_outlier.double()
+    table, best = {}, None
+    for b in HETERO_BASIN_WEIGHTS:
+        base = cov_lm.double() + b * cov_basin.double()
+        w = _max_likelihood_scale(Z, E, base, out, l2)
+        with torch.no_grad():
+            C = _hetero_cov(w, Z, base, out)
+            v = nees(E, C)
+            nll = float(_hetero_nll(w, Z, E, base, out, l2))
+        table[f"{b}"] = {"nll": nll, "mean_nees": float(np.minimum(v, 1e3).mean()),
+                         "inside_95": float((v <= CHI2_95).mean())}
+        if best is None or nll < best["nll"] - 1e-9:
+            coef = w[1:-1].numpy() / sd
+            best = {"b": float(b), "coef": [float(x) for x in coef], "bias": float(w[0] - (mu * coef).sum()),
+                    "c": float(torch.exp(w[-1])) if cov_outlier is not None else 0.0, "nll": nll}
+    return {**best, "table": table}
+
+
+def _hetero_cov(w: torch.Tensor, Z: torch.Tensor, base: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """``[F, 3, 3]`` exp(w[1:-1] . z + w[0]) base + exp(w[-1]) out."""
+    s = torch.exp((Z @ w[1:-1] + w[0]).clamp(-40, 40))
+    return s[:, None, None] * base + torch.exp(w[-1]) * out
+
+
+def _hetero_nll(w: torch.Tensor, Z: torch.Tensor, E: torch.Tensor, base: torch.Tensor, out: torch.Tensor,
+                l2: float) -> torch.Tensor:
+    C = _hetero_cov(w, Z, base, out)
+    q = torch.einsum("fi,fij,fj->f", E, torch.linalg.inv(C), E)
+    return (0.5 * q + 0.5 * torch.logdet(C)).mean() + l2 * (w[1:-1] ** 2).sum()
+
+
+def _max_likelihood_scale(Z: torch.Tensor, E: torch.Tensor, base: torch.Tensor, out: torch.Tensor,
+                          l2: float) -> torch.Tensor:
+    """``[D + 2]`` (bias, coef over the standardised features Z [F, D], log outlier weight) by L-BFGS (an
+    all-zero ``out`` leaves the last one at its start: zero gradient)."""
+    w = torch.zeros(Z.shape[1] + 2, dtype=torch.float64)
+    w[-1] = -2.0
+    w.requires_grad_(True)
+    opt = torch.optim.LBFGS([w], max_iter=300, line_search_fn="strong_wolfe")
+
+    def closure() -> torch.Tensor:
+        opt.zero_grad()
+        loss = _hetero_nll(w, Z, E, base, out, l2)
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return w.detach()
+
+
 def outlier_covariance(errors: torch.Tensor, floor: tuple[float, float, float] = (1.0, 1.0, 0.035**2)
                        ) -> np.ndarray:
     """[3] mean squared (x, y, yaw) error of the outlier frames' errors ``[F_out, 3]``, at least

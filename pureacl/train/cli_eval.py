@@ -14,6 +14,8 @@ import argparse
 import json
 from pathlib import Path
 
+from torch.utils.data import ConcatDataset
+
 from ..config import load_config
 from ..model import save_checkpoint
 from .metrics import format_table
@@ -48,7 +50,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ablation-checkpoint", action="append", default=[], metavar="NAME=PATH",
                         help="trained checkpoint of an architectural ablation (single_confidence, no_embedding)")
     parser.add_argument("--study", default="table", choices=STUDIES)
-    parser.add_argument("--val-split", default="val", help="calibration: split the scale is fitted on")
+    parser.add_argument("--val-split", default="val", help="calibration: split(s) the uncertainty is fitted on, "
+                                                           "joined by + (e.g. val+test1)")
     parser.add_argument("--save-calibrated", default=None, help="calibration: write the calibrated checkpoint")
     parser.add_argument("--plot", default=None, help="PNG of the convergence / calibration / confidence study")
     parser.add_argument("--max-frames", type=int, default=None, help="evaluate this many frames (spread evenly)")
@@ -87,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
         if args.study == "convergence":
             out = convergence_study(model, extra, args.dataset, args.layout, args.split, conf, args.plot)
         elif args.study == "calibrate":
-            val = eval_dataset(args.dataset, args.layout, args.val_split, extra, conf, max_frames=args.max_frames)
+            val = ConcatDataset([eval_dataset(args.dataset, args.layout, split, extra, conf, max_frames=args.max_frames)
+                                 for split in args.val_split.split("+")])
             out = calibrate(model, val, ds, conf, args.plot)
             if args.save_calibrated:
                 save_checkpoint(args.save_calibrated, model, extra={**extra, "calibration": to_jsonable(out)})

@@ -26,6 +26,7 @@ from .baseline import baseline_fn
 from .calibration import (
     auroc,
     calibration_report,
+    fit_covariance_hetero,
     fit_covariance_mix,
     fit_logistic,
     fit_scale,
@@ -233,9 +234,11 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
     """Fit the uncertainty on ``val_ds``, report it on ``test_ds`` (the one calibration step).
 
     Without the basin search: the covariance scale only (:func:`fit_scale`). With it
-    (``optimizer.basin.enabled``): the scale and the weight of the basin's spread
-    (:func:`fit_covariance_mix`) and the inlier model (:func:`fit_logistic`, "position error
-    <= 1 m" over :data:`INLIER_FEATURES`). The model is updated in place (``cov_scale`` and
+    (``optimizer.basin.enabled``): the inlier model (:func:`fit_logistic`, "position error <= 1 m" over
+    :data:`INLIER_FEATURES`) and the covariance of ``conf.uncertainty_form``: a per-frame scale from the same
+    features, the basin's spread and the outlier term by maximum likelihood (``hetero``,
+    :func:`fit_covariance_hetero`), or one scale with the basin and outlier weights (``mix``,
+    :func:`fit_covariance_mix`). The model is updated in place (``cov_scale`` and
     ``conf.uncertainty``); the caller decides whether to save it.
     """
     current = float(model.cov_scale)
@@ -257,16 +260,23 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         p = 1 / (1 + np.exp(-np.clip(X @ coef + bias, -30, 30)))
         out_cov = outlier_covariance(e_val[~torch.as_tensor(inlier)])
         cov_out = torch.as_tensor((1 - p)[:, None, None] * np.diag(out_cov)[None])
-        k, b, c, table = fit_covariance_mix(e_val, torch.as_tensor(val.quality["lm_cov"]),
-                                            torch.as_tensor(val.quality["basin_cov"]), cov_out)
+        lm_cov, basin_cov = torch.as_tensor(val.quality["lm_cov"]), torch.as_tensor(val.quality["basin_cov"])
+        inlier_model = {"outlier_cov": [float(v) for v in out_cov], "inlier_coef": [float(v) for v in coef],
+                        "inlier_bias": float(bias), "inlier_features": names}
+        if conf["uncertainty_form"] == "hetero":
+            fit = fit_covariance_hetero(e_val, lm_cov, basin_cov, X, cov_out)
+            k, b, c = 1.0, fit["b"], fit["c"]
+            scale = {"scale_coef": fit["coef"], "scale_bias": fit["bias"]}
+            out.update({"form": "hetero", "scale_model": scale, "hetero_table": fit["table"]})
+        else:
+            k, b, c, table = fit_covariance_mix(e_val, lm_cov, basin_cov, cov_out)
+            scale = {"scale_coef": [], "scale_bias": 0.0}
+            out.update({"form": "mix", "mix_table": table})
         model.cov_scale.fill_(current * k)
-        model.conf["uncertainty"] = {"basin_weight": float(k * b), "outlier_weight": float(k * c),
-                                     "outlier_cov": [float(v) for v in out_cov],
-                                     "inlier_coef": [float(v) for v in coef], "inlier_bias": float(bias),
-                                     "inlier_features": names}
+        model.conf["uncertainty"] = {"basin_weight": float(k * b), "outlier_weight": float(k * c), **inlier_model,
+                                     **scale}
         out.update({"fitted_factor": k, "cov_scale": current * k, "basin_weight": float(k * b),
                     "outlier_weight": float(k * c), "outlier_cov": [float(v) for v in out_cov],
-                    "mix_table": table,
                     "inlier_model": {"features": names, "coef": [float(v) for v in coef],
                                      "bias": float(bias), "val_inliers": float(inlier.mean()),
                                      "val_auroc_error_gt_1m": auroc(1 - p, ~inlier)}})

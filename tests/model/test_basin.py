@@ -87,6 +87,17 @@ def test_model_basin_option_and_inlier_features(build):
     # the basin's spread is added to the LM's covariance with the calibrated weight
     extra = pred["cov_map"] - 2.0 * pred["basin"].cov.to(pred["cov_map"])
     assert bool(torch.isfinite(extra).all())
+    # the heteroscedastic form scales (Σ_LM + b Σ_basin) by exp(coef . features + bias) per frame
+    coef = [0.05 * (i + 1) for i in range(len(INLIER_FEATURES))]
+    scaled = PureACL({**conf, "uncertainty": {**conf["uncertainty"], "scale_coef": coef, "scale_bias": 0.3}}).eval()
+    scaled.load_state_dict(model.state_dict())
+    with torch.no_grad():
+        sp = scaled(b)
+    s = torch.exp(x @ torch.tensor(coef, dtype=x.dtype) + 0.3)
+    s = s.to(sp["cov_map"].dtype)
+    torch.testing.assert_close(sp["quality"]["cov_inflation"], s)
+    torch.testing.assert_close(sp["cov_map"], pred["cov_map"] * s[:, None, None])
+    assert "cov_inflation" not in q
 
 
 def test_basin_start_prior_runs_the_lm_from_the_prior_and_keeps_the_basin_features(build):

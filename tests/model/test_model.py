@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from pureacl.geometry import Camera, Pose2, Pose3, camera_extrinsics, lift_to_ground
+from pureacl.geometry import Camera, OrthoCamera, Pose2, Pose3, camera_extrinsics, lift_to_ground
 from pureacl.model import PureACL, load_model, localize, native_patch, save_checkpoint
 from pureacl.model.backbone import LevelOutput
 from pureacl.model.camera_fusion import fuse_levels
@@ -288,3 +288,35 @@ def test_unet_inference_channels_last_equals_the_training_layout():
         assert b.feat.is_contiguous() and b.V.shape == a.V.shape
         assert torch.allclose(a.feat, b.feat, atol=1e-5) and torch.allclose(a.V, b.V, atol=1e-5)
         assert torch.allclose(a.O, b.O, atol=1e-5)
+
+
+def test_satellite_embedding_equals_the_per_pixel_formula():
+    """The outer-sum form against T_init^-1 applied to every pixel's map point (float64)."""
+    cam = OrthoCamera(torch.stack([OrthoCamera.centred(96, 64, 0.32, 3.0, -7.0).data,
+                                   OrthoCamera.centred(96, 64, 0.2, -40.0, 12.5).data]).double())
+    T = Pose2(torch.tensor([[1.0, -2.0, 0.7], [-38.0, 10.0, -2.9]], dtype=torch.float64))
+    emb = satellite_embedding(cam, T, (64, 96), 150.0, -1.0)
+    v, u = torch.meshgrid(torch.arange(64.0), torch.arange(96.0), indexing="ij")
+    p2D = torch.stack([u.reshape(-1), v.reshape(-1)], -1).double().expand(2, -1, -1)
+    d = T.inv().transform(cam.image2world(p2D))
+    dist = d.norm(dim=-1)
+    ref = torch.stack([d[..., 0] / dist.clamp(min=1e-6), dist / 150.0, torch.full_like(dist, -1.0)], -2)
+    assert emb.shape == (2, 3, 64, 96)
+    assert torch.allclose(emb, ref.reshape(2, 3, 64, 96), atol=1e-12)
+
+
+def test_ground_embedding_is_reused_only_for_the_same_calibration(build):
+    model = PureACL(SMALL).eval()
+    cams, Tc = build.rig(1, 2, 192, 128)
+    with torch.inference_mode():
+        a = model._ground_embedding(cams, Tc, 128, 192)
+        assert model._ground_embedding(cams, Tc, 128, 192) is a  # same calibration: the kept one
+        moved = Pose3(Tc.R, Tc.t + torch.tensor([0.0, 0.0, -0.3]))   # camera 0.3 m higher
+        b = model._ground_embedding(cams, moved, 128, 192)
+        assert b is not a and torch.equal(b, ground_embedding(cams, moved, 128, 192))
+        assert not torch.equal(a, b)
+        for i in range(6):  # bounded: a few calibrations kept
+            model._ground_embedding(Camera(cams.data * (1 + 0.01 * (i + 1))), Tc, 128, 192)
+        assert len(model._ground_emb_cache) <= 4
+    with torch.enable_grad():  # training: computed every time, never a kept tensor
+        assert model._ground_embedding(cams, Tc, 128, 192) is not a

@@ -102,3 +102,29 @@ def test_fit_covariance_mix_uses_the_outlier_probability():
     v = nees(torch.tensor(e), k * (cov_lm + b * flat + c * cov_out))
     assert 0.93 <= (v <= CHI2_95).mean() <= 0.97 and 2.5 <= np.minimum(v, 1e3).mean() <= 3.5
     np.testing.assert_allclose(outlier_covariance(torch.zeros(0, 3)), [1.0, 1.0, 0.035**2])
+
+
+def test_fit_covariance_hetero_recovers_a_feature_driven_scale():
+    """Errors drawn with cov_i = exp(1.5 x_i - 0.5) Σ_LM,i: the maximum-likelihood fit recovers the coefficient
+    and the bias, needs no basin weight, and its mean NEES is 3 (where one global scale cannot be honest)."""
+    from pureacl.train.calibration import CHI2_95, fit_covariance_hetero
+
+    rng = np.random.default_rng(7)
+    F = 3000
+    x = rng.normal(0, 1, (F, 1))
+    noise = rng.normal(0, 1, (F, 2))                 # a feature that says nothing
+    X = np.hstack([x, noise])
+    s = np.exp(1.5 * x[:, 0] - 0.5)
+    sig = np.array([0.3, 0.5, 0.02])
+    e = rng.normal(0, 1, (F, 3)) * sig * np.sqrt(s)[:, None]
+    cov_lm = torch.diag_embed(torch.tensor(np.tile(sig**2, (F, 1))))
+    basin = torch.diag_embed(torch.tensor(np.tile([4.0, 4.0, 0.01], (F, 1))))  # wide and uninformative
+    fit = fit_covariance_hetero(torch.tensor(e), cov_lm, basin, X)
+    assert fit["coef"][0] == pytest.approx(1.5, abs=0.1) and fit["bias"] == pytest.approx(-0.5, abs=0.1)
+    assert max(abs(c) for c in fit["coef"][1:]) < 0.1 and fit["b"] == 0.0 and fit["c"] == 0.0
+    cov = torch.exp(torch.tensor(X @ np.array(fit["coef"]) + fit["bias"]))[:, None, None] * cov_lm
+    v = nees(torch.tensor(e), cov)
+    assert 2.8 <= v.mean() <= 3.2 and 0.93 <= (v <= CHI2_95).mean() <= 0.97
+    one = nees(torch.tensor(e), cov_lm * fit_scale(nees(torch.tensor(e), cov_lm)))
+    assert np.median(one) < 0.8 * np.median(v) or one.mean() > 1.2 * v.mean()  # a single scale is worse
+    assert set(fit["table"]) == {"0.0", "0.25", "1.0", "2.0", "4.0", "8.0"}

@@ -100,3 +100,7 @@ def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_
     assert set(res["inlier_model"]["features"]) >= {"log_cost", "log_basin_margin"}
     assert len(res["reliability"]) >= 1 and "mean_nees_capped" in res["test"]
     assert (tmp_path / "cal_b_reliability.png").stat().st_size > 1000
+    # the default form is the heteroscedastic one: a per-frame scale over the same six features
+    assert res["form"] == "hetero" and len(u["scale_coef"]) == 6
+    assert u["scale_coef"] == pytest.approx(res["scale_model"]["scale_coef"])
+    assert res["fitted_factor"] == 1.0 and set(res["hetero_table"]) >= {"0.0", "1.0"}
