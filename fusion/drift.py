@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from pureacl.config import merge_strict
+from pureacl.config import load_yaml, merge_strict
 from pureacl.geometry.covariance import G_body2map, cov_body_to_map
 
 from . import factors as F
@@ -184,6 +184,8 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
     (as ``pureacl serve`` does; see :func:`pureacl.app.model_visual.closed_loop_localizer`)."""
     conf = merge_strict(drift_conf, conf or {})
     conf["engine"] = _sensor_spec(drive, conf["engine"])
+    if closed_loop is not None or conf["visual"]["mode"] == "model":  # fixes against the drive's own map
+        conf["engine"] = _map_spec(drive, conf["engine"])
     vc = conf["visual"]
     gt = drive.gt_pose
     traj = {"odometry": dead_reckon(drive, _engine_conf(conf)["odometry"])}
@@ -249,6 +251,22 @@ def _sensor_spec(drive: Drive, engine: dict) -> dict:
     if "yaw_rate_bias_sigma" in spec:
         odo.setdefault("sigma_w_bias", float(spec["yaw_rate_bias_sigma"]))
     return {**engine, "odometry": odo} if odo else engine
+
+
+def _map_spec(drive: Drive, engine: dict) -> dict:
+    """The map's misregistration as a state (``map_offset``), with the error model the map states for itself:
+    the simulator's ``satellite.misregistration_m`` (sim_config.yaml beside the drive's logs; the sigma of its
+    per-town constant shift, not the drawn shift), unless the caller configured ``map_offset``. Without it
+    every PureACL fix carries the same map shift as if it were independent noise, and the fused covariance
+    shrinks below that shift (docs/RESULTS.md "Round 6")."""
+    if "map_offset" in engine:
+        return engine
+    path = drive.path.parent.parent / "sim_config.yaml"
+    try:
+        sigma = float(((load_yaml(path.read_text()) or {}).get("satellite") or {}).get("misregistration_m", 0.0))
+    except (OSError, TypeError, ValueError, AttributeError):
+        return engine
+    return {**engine, "map_offset": {"enabled": True, "prior_sigma_m": sigma}} if sigma > 0 else engine
 
 
 def _engine_conf(conf: dict) -> dict:

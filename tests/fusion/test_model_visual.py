@@ -170,3 +170,21 @@ def test_closed_loop_takes_real_full_size_kitti_frames(drive, tmp_path, shipped_
     eng = _Predicting(drive, [1.0, 0.5, 0.02])
     fixes = [localize(eng, k, float(t)) for k, t in enumerate(drive.gt_stamp[:2])]
     assert all(f is not None and np.isfinite(f["pose"]).all() and np.isfinite(f["cov_map"]).all() for f in fixes)
+
+
+def test_model_fixes_get_the_maps_stated_misregistration_as_a_state(tmp_path):
+    """The simulator states its map's error model (satellite.misregistration_m, the sigma of a per-town
+    shift): model fixes against that map bring the map-offset state with that prior, unless configured."""
+    from types import SimpleNamespace
+
+    from fusion.drift import _map_spec
+
+    (tmp_path / "logs" / "d1").mkdir(parents=True)
+    (tmp_path / "sim_config.yaml").write_text("satellite:\n  misregistration_m: 0.3\n")
+    drive = SimpleNamespace(path=tmp_path / "logs" / "d1")
+    assert _map_spec(drive, {"gps": {}}) == {"gps": {}, "map_offset": {"enabled": True, "prior_sigma_m": 0.3}}
+    assert _map_spec(drive, {"map_offset": {"enabled": False}}) == {"map_offset": {"enabled": False}}
+    (tmp_path / "sim_config.yaml").write_text("satellite:\n  misregistration_m: 0.0\n")
+    assert _map_spec(drive, {}) == {}                        # an exact map: no state
+    (tmp_path / "sim_config.yaml").unlink()
+    assert _map_spec(drive, {}) == {}                        # a map that states nothing: none either
