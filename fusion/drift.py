@@ -241,15 +241,29 @@ def _wrong_accepted(gt: np.ndarray, visual: list[dict], eng: FusionEngine, limit
     return {"wrong": len(wrong), "wrong_accepted": sum(k in accepted for k in wrong), "fixes": len(visual)}
 
 
+# The simulator's odometry model error as the engine's slip terms (m per sqrt(m), rad per sqrt(m)): set on the
+# fresh 1.6-km drive (town seed 78; zero gave mean NEES 3.52 / 4.74, this 2.96 / 3.23 online / offline) and
+# checked on the demo town's drive (3.11 / 3.49; the real-car defaults 2.12 / 1.81).
+SIM_ODOM_RESIDUAL = (0.005, 0.0005)
+
+
 def _sensor_spec(drive: Drive, engine: dict) -> dict:
     """Odometry error model from the simulator's noise *spec* in meta.json (its sigmas, not the drawn
-    values), unless the caller set them: ``noise.odom.scale_sigma`` and ``yaw_rate_bias_sigma``."""
+    values), unless the caller set them: ``noise.odom.scale_sigma`` and ``yaw_rate_bias_sigma``, and the
+    side-slip terms ``lateral_sigma`` / ``yaw_sigma_per_m``: ``noise.odom.lateral_slip_sigma`` /
+    ``yaw_slip_sigma_per_m`` where stated, else :data:`SIM_ODOM_RESIDUAL`. The simulator's car follows its
+    heading exactly, so there is no side-slip for its odometry to miss (the engine's defaults describe a real
+    car's, measured on KITTI OXTS), only the residual of integrating 50-Hz samples piecewise against the
+    continuous trajectory: zero slip was over-confident (docs/RESULTS.md, issue #15)."""
     spec = ((drive.meta.get("noise") or {}).get("odom") or {}) if isinstance(drive.meta.get("noise"), dict) else {}
     odo = dict(engine.get("odometry", {}))
     if "scale_sigma" in spec:
         odo.setdefault("rel_sigma_v", float(spec["scale_sigma"]))
     if "yaw_rate_bias_sigma" in spec:
         odo.setdefault("sigma_w_bias", float(spec["yaw_rate_bias_sigma"]))
+    if spec:                                                   # a pureacl sim drive
+        odo.setdefault("lateral_sigma", float(spec.get("lateral_slip_sigma", SIM_ODOM_RESIDUAL[0])))
+        odo.setdefault("yaw_sigma_per_m", float(spec.get("yaw_slip_sigma_per_m", SIM_ODOM_RESIDUAL[1])))
     return {**engine, "odometry": odo} if odo else engine
 
 

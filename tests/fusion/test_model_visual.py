@@ -188,3 +188,25 @@ def test_model_fixes_get_the_maps_stated_misregistration_as_a_state(tmp_path):
     assert _map_spec(drive, {}) == {}                        # an exact map: no state
     (tmp_path / "sim_config.yaml").unlink()
     assert _map_spec(drive, {}) == {}                        # a map that states nothing: none either
+
+
+def test_simulator_drives_bring_their_odometry_error_model():
+    """A pureacl sim drive states its odometry's errors (meta.json noise.odom); its car never side-slips, so
+    the engine's real-car slip terms give way to the simulator's small model residual unless stated or
+    configured. Other drives keep the defaults."""
+    from types import SimpleNamespace
+
+    from fusion.drift import SIM_ODOM_RESIDUAL, _sensor_spec
+    from fusion.engine import default_conf
+
+    sim = SimpleNamespace(meta={"noise": {"odom": {"scale_sigma": 0.02, "yaw_rate_bias_sigma": 0.002}}})
+    assert _sensor_spec(sim, {}) == {"odometry": {"rel_sigma_v": 0.02, "sigma_w_bias": 0.002,
+                                                  "lateral_sigma": SIM_ODOM_RESIDUAL[0],
+                                                  "yaw_sigma_per_m": SIM_ODOM_RESIDUAL[1]}}
+    assert SIM_ODOM_RESIDUAL[0] < default_conf["odometry"]["lateral_sigma"]   # far less than a real car's slip
+    mine = _sensor_spec(sim, {"odometry": {"lateral_sigma": 0.03}, "gps": {}})
+    assert mine["odometry"]["lateral_sigma"] == 0.03 and mine["gps"] == {}
+    stated = SimpleNamespace(meta={"noise": {"odom": {"lateral_slip_sigma": 0.01}}})
+    assert _sensor_spec(stated, {})["odometry"] == {"lateral_sigma": 0.01, "yaw_sigma_per_m": SIM_ODOM_RESIDUAL[1]}
+    other = SimpleNamespace(meta={"noise": {"odom_scale": 0.015}})   # fusion.synthetic: flat, no spec
+    assert _sensor_spec(other, {"gps": {}}) == {"gps": {}}
