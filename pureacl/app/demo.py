@@ -77,7 +77,7 @@ TINY: dict[str, Any] = {
             "overrides": {"town": {"size_m": 200.0, "roads": {"grid": 2},
                                    "objects": {"building_tries": 200, "max_buildings": 20, "park_trees": 10}},
                           "drive": {"moving_cars": 5, "pedestrians": 5}}},
-    "service": {"sat_size": 128, "odom_wait_s": 0.0},
+    "service": {"sat_size": 256, "odom_wait_s": 0.0},  # the weights' own 82-m patch (128 px: fixes ran away)
     "replay": {"rate": 2.0, "drain_timeout_s": 30.0},
 }
 

@@ -49,6 +49,9 @@ def test_tiny_demo_end_to_end(tmp_path, capsys, shipped_front):
         assert all(math.isfinite(r[k]) and r[k] >= 0 for k in ("ate_m", "lateral_m", "longitudinal_m", "yaw_deg")), r
         assert r["method"] in printed
     assert res["rows"][0]["ate_m"] < 20  # GPS only: the simulator's few-metre noise, matched to the right stamps
+    # the visual fixes help, not hurt: smoothed well below GPS alone (a 128-px patch once made them run away)
+    ate = {r["method"]: r["ate_m"] for r in res["rows"]}
+    assert ate["smoothed offline"] < 0.5 * ate["GPS only"], ate
     # the service really ran over zenoh: frames published, processed, fused poses received
     assert res["published"] == res["processed"] == res["fused"] == 41 and res["dropped"] == 0
     assert res["visual"] > 0
