@@ -174,18 +174,23 @@ def rig_for(num_cameras: int) -> str:
 def patch_for(path: str | Path | None = None, rig: str = "front", sat_size: int | None = None,
               sat_mpp: float | None = None) -> tuple[int, float]:
     """Satellite patch ``(px, m/px)`` to cut for a checkpoint: ``sat_size``/``sat_mpp`` where
-    given, each missing one from :func:`native_patch` (read only when one is missing).
+    given, each missing one from :func:`native_patch`; a warning when the patch's span or resolution is
+    more than 10 % off the trained one.
 
     Raises:
         ValueError: for a patch under 16 px or a non-positive resolution.
     """
-    if sat_size is None or sat_mpp is None:
-        n_size, n_mpp = native_patch(path, rig)
-        sat_size = n_size if sat_size is None else sat_size
-        sat_mpp = n_mpp if sat_mpp is None else sat_mpp
+    n_size, n_mpp = native_patch(path, rig)
+    sat_size = n_size if sat_size is None else sat_size
+    sat_mpp = n_mpp if sat_mpp is None else sat_mpp
     if int(sat_size) < 16 or not float(sat_mpp) > 0:
         raise ValueError(f"satellite patch must be >= 16 px at > 0 m/px, got sat_size {sat_size} px, "
                          f"sat_mpp {sat_mpp} m/px")
+    span, n_span = int(sat_size) * float(sat_mpp), n_size * n_mpp
+    if abs(span / n_span - 1) > 0.1 or abs(float(sat_mpp) / n_mpp - 1) > 0.1:
+        log.warning("satellite patch %d px at %.3g m/px (%.0f m) differs from the %d px at %.3g m/px (%.0f m) "
+                     "the weights were trained with: expect worse fixes (a smaller patch loses the points that "
+                     "project outside it)", int(sat_size), float(sat_mpp), span, n_size, n_mpp, n_span)
     return int(sat_size), float(sat_mpp)
 
 

@@ -232,6 +232,20 @@ def test_native_patch_follows_the_training_data(tmp_path, monkeypatch):
         native_patch(rig="sideways")
 
 
+def test_patch_for_warns_when_the_patch_is_not_the_trained_one(tmp_path, caplog):
+    from pureacl.model.api import patch_for
+
+    fine = save_checkpoint(tmp_path / "fine.pt", PureACL(SMALL),
+                           extra={"train_conf": {"data": {"conf": {"sat_size": 256, "sat_mpp": 0.32}}}})
+    with caplog.at_level("WARNING", logger="pureacl.model.api"):
+        assert patch_for(fine) == (256, 0.32) and patch_for(fine, sat_size=250) == (250, 0.32)
+        assert not caplog.records                          # the trained patch, or within 10 %
+        assert patch_for(fine, sat_size=128) == (128, 0.32)  # half the span: the demo's old tiny patch
+    assert len(caplog.records) == 1 and "41 m" in caplog.text and "82 m" in caplog.text
+    with pytest.raises(ValueError, match=">= 16 px"):
+        patch_for(fine, sat_size=8)
+
+
 @pytest.mark.parametrize("name", ["model_cpu", "model_gpu"])
 def test_shipped_configs_build_and_run(build, name):
     from pureacl.config import load_config
