@@ -189,7 +189,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
     vc = conf["visual"]
     gt = drive.gt_pose
     traj = {"odometry": dead_reckon(drive, _engine_conf(conf)["odometry"])}
-    traj["gps_odometry"], _, _ = _online(drive, None, conf)
+    traj["gps_odometry"], gps_cov, _ = _online(drive, None, conf)
     if closed_loop is not None:
         visual = []
         traj["fused_online"], cov, eng = _online(drive, visual, conf, closed_loop)
@@ -221,7 +221,8 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
              "distance_m": float(drive.path_length()[-1]), "frames": int(len(gt)),
              "nees_mean": {"fused_online": _nees_mean(gt, traj["fused_online"], cov),
                            "fused_offline": _nees_mean(gt, off, off_cov),
-                           "visual": _nees_mean(gt, vis, vis_cov)},
+                           "visual": _nees_mean(gt, vis, vis_cov),
+                           "gps_odometry": _nees_mean(gt, traj["gps_odometry"], gps_cov)},
              "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
              "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
     return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)

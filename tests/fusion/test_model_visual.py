@@ -131,7 +131,8 @@ def test_run_drift_closed_loop_feeds_fixes_through_the_engine(tmp_path):
     assert np.isnan(res.traj["visual"][: priors[0], 0]).all() and np.isfinite(res.traj["visual"][priors, 0]).all()
     assert res.table["fused_online"]["ate_rmse"] < 0.5 * res.table["gps_odometry"]["ate_rmse"]
     nm = res.stats["nees_mean"]
-    assert set(nm) == {"fused_online", "fused_offline", "visual"} and np.isfinite(nm["fused_online"])
+    assert set(nm) == {"fused_online", "fused_offline", "visual", "gps_odometry"} and np.isfinite(nm["fused_online"])
+    assert np.isfinite(nm["gps_odometry"]) and nm["gps_odometry"] > 0
     assert res.stats["visual_wrong_accepted"]["fixes"] == len(priors)
 
 
