@@ -53,7 +53,7 @@ OLD_EVAL = {
     "convergence": {"translation_m": [5.0, 10.0, 15.0], "yaw_deg": [5.0, 15.0, 30.0, 45.0, 60.0],
                     "fixed_translation_m": 5.0, "fixed_yaw_deg": 15.0, "sat_size": 160},
     "figure": {"frames": [0, 1]}, "progress": True, "inlier_features": [], "calibration_dump": "",
-    "uncertainty_form": "hetero",
+    "uncertainty_form": "mix",
 }
 OFFSETS = {"lateral": 5.0, "longitudinal": 5.0, "yaw_deg": 15.0}
 OLD_KITTI = {"image_size": None, "camera_height": 1.65, "sat_size": 256, "sat_mpp": 0.32, "sat_zoom": 18,

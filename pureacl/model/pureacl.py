@@ -52,6 +52,7 @@ class PureACL(nn.Module):
         self.conf = merge_strict(self.default_conf, conf or {})
         bb, c = self.conf["backbone"], self.conf
         self.num_levels = len(bb["output_strides"])
+        self._ground_emb_cache: dict[tuple, torch.Tensor] = {}   # inference only (_ground_embedding)
         self.backbone = UNet(6 if c["embedding"]["enabled"] else 3, bb["encoder_channels"], bb["first_stride"],
                              bb["output_strides"], bb["feature_dims"],
                              2 if c["confidence"]["mode"] == "dual" else 1, bb["norm"])
@@ -141,7 +142,7 @@ class PureACL(nn.Module):
         key = (H, W, e["max_distance"], e["no_ground_value"], str(cameras.data.device), cameras.data.dtype,
                torch.is_inference_mode_enabled(), *(t.detach().cpu().numpy().tobytes()
                                                     for t in (cameras.data, T_cam2body.R, T_cam2body.t)))
-        cache = self.__dict__.setdefault("_ground_emb_cache", {})
+        cache = self._ground_emb_cache
         if key not in cache:
             if len(cache) >= 4:
                 cache.pop(next(iter(cache)))

@@ -143,7 +143,8 @@ class EvalConf:
     # optional .npz that receives every known feature and the errors of the val and test frames
     inlier_features: list[str] = list_field()
     calibration_dump: str = ""
-    # calibrate's covariance form (with the basin search): hetero = a per-frame scale from the same features,
-    # fitted by maximum likelihood (fit_covariance_hetero); mix = one scale, basin and outlier weights fitted for
-    # coverage and mean NEES together (fit_covariance_mix, the form of the v1-v3 calibrations)
-    uncertainty_form: Literal["hetero", "mix"] = "hetero"
+    # calibrate's covariance form (with the basin search): mix = one scale, basin and outlier weights fitted for
+    # coverage and mean NEES together (fit_covariance_mix, the shipped calibrations); hetero = a per-frame scale
+    # from the same features by maximum likelihood (fit_covariance_hetero): honest on the procedural towns,
+    # over-confident on an unseen real place (docs/RESULTS.md "Round 6")
+    uncertainty_form: Literal["hetero", "mix"] = "mix"

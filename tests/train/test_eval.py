@@ -91,7 +91,7 @@ def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_
     res = _eval(root, ckpt, tmp_path / "cal_b.json", "--study", "calibrate", "--val-split", "val",
                 "--save-calibrated", str(out), "--plot", str(tmp_path / "cal_b.png"),
                 "model.optimizer.basin.enabled=true", "model.optimizer.basin.xy_step_m=2.0",
-                "model.optimizer.basin.yaw_step_deg=7.5")
+                "model.optimizer.basin.yaw_step_deg=7.5", "uncertainty_form=hetero")
     model = load_model(out)
     u = model.conf["uncertainty"]
     assert model.conf["optimizer"]["basin"]["enabled"] is True  # saved with the search it was fitted with
@@ -100,7 +100,7 @@ def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_
     assert set(res["inlier_model"]["features"]) >= {"log_cost", "log_basin_margin"}
     assert len(res["reliability"]) >= 1 and "mean_nees_capped" in res["test"]
     assert (tmp_path / "cal_b_reliability.png").stat().st_size > 1000
-    # the default form is the heteroscedastic one: a per-frame scale over the same six features
+    # the heteroscedastic form: a per-frame scale over the same six features
     assert res["form"] == "hetero" and len(u["scale_coef"]) == 6
     assert u["scale_coef"] == pytest.approx(res["scale_model"]["scale_coef"])
     assert res["fitted_factor"] == 1.0 and set(res["hetero_table"]) >= {"0.0", "1.0"}
