@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from fusion.cases import write_kitti_oxts_drive
-from fusion.drift import _engine_conf, drift_conf, run_drift, run_online, simulate_visual
+from fusion.drift import _engine_conf, _sensor_spec, drift_conf, run_drift, run_online, simulate_visual
 from fusion.drive import Drive, read_drive
 from fusion.metrics import nees, summary
 from fusion.smoother import smooth_log
@@ -42,6 +42,7 @@ def _nees(gt, est, cov) -> float:
 def consistency(drive: Drive, conf: dict) -> dict:
     """ATE and mean NEES of the four fused estimates on one drive."""
     res = run_drift(drive, conf)
+    conf = {**conf, "engine": _sensor_spec(drive, conf["engine"])}   # the drive's sensor spec, as run_drift
     out = {m: {"ate_rmse": res.table[m]["ate_rmse"]} for m in ("fused_online", "fused_offline", "gps_odometry")}
     out["fused_online"]["nees"] = res.stats["nees_mean"]["fused_online"]
     out["fused_offline"]["nees"] = res.stats["nees_mean"]["fused_offline"]
@@ -104,6 +105,7 @@ def gap_runs(drive: Drive, conf: dict) -> dict:
     t0, turned = sharpest_turn(drive)
     t1 = t0 + 3.0
     visual = simulate_visual(drive, conf["visual"])
+    conf = {**conf, "engine": _sensor_spec(drive, conf["engine"])}
     out = {"gap_start": t0, "gap_end": t1, "turn_deg": turned}
     for what in ("all", "gps", "visual", "odometry"):
         d, vis = gapped(drive, visual, t0, t1, what)

@@ -96,7 +96,10 @@ def write_kitti_oxts_drive(sample_dir: str | Path, root: str | Path, conf: dict 
     write_rows(out / "gps.csv", ["stamp", "lat", "lon", "alt", "cov_ee", "cov_en", "cov_nn"],
            [[ti, la, lo, al, s2, 0.0, s2] for ti, la, lo, al in zip(t_gps, glat, glon, galt)])
     meta = {"origin": origin.to_dict(), "rate_hz": 10.0, "epoch": 0.0, "case": conf, "source": str(drive.name),
-            "rig": "none", "cameras": [], "tiles": None}
+            "rig": "none", "cameras": [], "tiles": None,
+            "noise": {"gps": {"rate_hz": conf["gps_hz"], "white_sigma_m": conf["gps_sigma"],
+                              "bias_sigma_m": conf["gps_bias_sigma"], "bias_tau_s": conf["gps_bias_tau_s"],
+                              "report_sigma_m": conf["gps_sigma"]}}}
     (out / "meta.json").write_text(json.dumps(meta, indent=1))
     return out
 

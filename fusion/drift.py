@@ -249,14 +249,17 @@ SIM_ODOM_RESIDUAL = (0.005, 0.0005)
 
 
 def _sensor_spec(drive: Drive, engine: dict) -> dict:
-    """Odometry error model from the simulator's noise *spec* in meta.json (its sigmas, not the drawn
-    values), unless the caller set them: ``noise.odom.scale_sigma`` and ``yaw_rate_bias_sigma``, and the
-    side-slip terms ``lateral_sigma`` / ``yaw_sigma_per_m``: ``noise.odom.lateral_slip_sigma`` /
-    ``yaw_slip_sigma_per_m`` where stated, else :data:`SIM_ODOM_RESIDUAL`. The simulator's car follows its
-    heading exactly, so there is no side-slip for its odometry to miss (the engine's defaults describe a real
-    car's, measured on KITTI OXTS), only the residual of integrating 50-Hz samples piecewise against the
-    continuous trajectory: zero slip was over-confident (docs/RESULTS.md, issue #15)."""
-    spec = ((drive.meta.get("noise") or {}).get("odom") or {}) if isinstance(drive.meta.get("noise"), dict) else {}
+    """Odometry and GPS-bias error models from the simulator's noise *spec* in meta.json (its sigmas, not
+    the drawn values; GPS: :func:`_gps_spec`), unless the caller set them: ``noise.odom.scale_sigma`` and
+    ``yaw_rate_bias_sigma``, and the side-slip terms ``lateral_sigma`` / ``yaw_sigma_per_m``:
+    ``noise.odom.lateral_slip_sigma`` / ``yaw_slip_sigma_per_m`` where stated, else
+    :data:`SIM_ODOM_RESIDUAL`. The simulator's car follows its heading exactly, so there is no side-slip
+    for its odometry to miss (the engine's defaults describe a real car's, measured on KITTI OXTS), only
+    the residual of integrating 50-Hz samples piecewise against the continuous trajectory: zero slip was
+    over-confident (docs/RESULTS.md, issue #15)."""
+    noise = drive.meta.get("noise") if isinstance(drive.meta.get("noise"), dict) else {}
+    engine = _gps_spec(noise.get("gps") or {}, engine)
+    spec = noise.get("odom") or {}
     odo = dict(engine.get("odometry", {}))
     if "scale_sigma" in spec:
         odo.setdefault("rel_sigma_v", float(spec["scale_sigma"]))
@@ -266,6 +269,17 @@ def _sensor_spec(drive: Drive, engine: dict) -> dict:
         odo.setdefault("lateral_sigma", float(spec.get("lateral_slip_sigma", SIM_ODOM_RESIDUAL[0])))
         odo.setdefault("yaw_sigma_per_m", float(spec.get("yaw_slip_sigma_per_m", SIM_ODOM_RESIDUAL[1])))
     return {**engine, "odometry": odo} if odo else engine
+
+
+def _gps_spec(spec: dict, engine: dict) -> dict:
+    """The GPS receiver's bias model from a drive's noise spec (``noise.gps.bias_sigma_m`` / ``bias_tau_s``: the
+    Gauss-Markov bias a simulator drew, as a receiver's datasheet would state it) as the engine's
+    ``states.gps_bias_sigma`` / ``gps_bias_tau_s``, unless the caller set them."""
+    st = dict(engine.get("states", {}))
+    for src, dst in (("bias_sigma_m", "gps_bias_sigma"), ("bias_tau_s", "gps_bias_tau_s")):
+        if src in spec:
+            st.setdefault(dst, float(spec[src]))
+    return {**engine, "states": st} if st else engine
 
 
 def _map_spec(drive: Drive, engine: dict) -> dict:

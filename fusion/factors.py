@@ -27,8 +27,8 @@ __all__ = [
     "robust_noise", "visual_factor", "gps_factor", "between_factor", "prior_factor", "OdomSample",
     "integrate_odometry", "visual_innovation", "gps_innovation", "Ad_inv", "PoseOdomSample", "pose_increment_cov",
     "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factors",
-    "gps_bias_factor", "point_prior", "random_walk_factor", "map_offset_key", "visual_offset_factor",
-    "shift_fix",
+    "gps_bias_factor", "gauss_markov_start_sigma", "point_prior", "random_walk_factor", "map_offset_key",
+    "visual_offset_factor", "shift_fix", "GM_STEPS",
 ]
 
 
@@ -345,20 +345,47 @@ def _odom_state_error(unit: gtsam.BetweenFactorPose2, J: np.ndarray, this: gtsam
     return -b - J @ c
 
 
-def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: float
-                         ) -> tuple[gtsam.BetweenFactorPoint2, gtsam.PriorFactorPoint2]:
-    """A first-order Gauss-Markov bias (std ``sigma``, correlation time ``tau``) over one step ``dt``, from two
-    built-in factors: a random walk ``b_j - b_i`` of diffusion ``D = 2 sigma² / tau`` (variance ``D dt``) and a
-    weak zero prior on ``b_j`` of variance ``sigma² tau / (2 dt)`` (information rate ``r = 2 / (tau sigma²)``),
-    which pulls the bias back to zero. The filtered (newest) bias then has the process's stationary variance:
-    ``P = sqrt(D / r) = sigma²`` (Kalman-Bucy steady state). The exact discrete step ``b_j = a b_i + w`` as a
-    linear factor measured 3x slower per update in the fixed-lag smoother and gave the same NEES on the
-    KITTI OXTS case (docs/RESULTS.md)."""
+GM_STEPS = ("builtin", "exact")
+
+
+def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: float, step: str = "builtin"
+                         ) -> tuple[gtsam.NonlinearFactor, ...]:
+    """A first-order Gauss-Markov bias (std ``sigma``, correlation time ``tau``) over one step ``dt``.
+
+    ``exact``: the discrete step ``b_j = a b_i + w``, ``a = exp(-dt / tau)``, ``w ~ N(0, sigma² (1 - a²))``,
+    GTSAM's built-in ``JacobianFactor`` (``-a I``, ``I``) in a ``LinearContainerFactor`` (exact: Point2 is a
+    vector space).
+
+    ``builtin`` (default, about 2-3x faster updates in the fixed-lag smoother): a random walk ``b_j - b_i`` of
+    diffusion ``D = 2 sigma² / tau`` and a weak zero prior on ``b_j`` of information rate ``r = 1 / (2 tau
+    sigma²)``: the continuous limit of the exact step's interior terms, ``(b' + b / tau)² / (2 D)`` with the
+    cross term integrated away. So every bias inside a chain has the process's variance ``sigma²`` and
+    correlation ``exp(-|t| / tau)``; the newest one, missing the boundary term, has ``2 sigma²`` until later
+    frames come (a conservative filter). Start a chain with :func:`gauss_markov_start_sigma`. (Until round 7
+    the pull was ``r = 2 / (tau sigma²)``, which gives the newest bias ``sigma²`` but every earlier one
+    ``sigma² / 2`` and correlation time ``tau / 2``: a 100-s mean of the bias 2.9x too certain, which made
+    GPS + odometry over-confident; docs/RESULTS.md.)"""
+    if step == "exact":
+        a = float(np.exp(-dt / tau))
+        noise = gtsam.noiseModel.Isotropic.Sigma(2, max(sigma * np.sqrt(1 - a * a), 1e-9))
+        lin = gtsam.Values()
+        lin.insert(key_i, np.zeros(2))
+        lin.insert(key_j, np.zeros(2))
+        jf = gtsam.JacobianFactor(key_i, -a * np.eye(2), key_j, np.eye(2), np.zeros(2), noise)
+        return (gtsam.LinearContainerFactor(jf, lin),)
+    if step != "builtin":
+        raise ValueError(f"Gauss-Markov step {step!r}: choose from {GM_STEPS}")
     rw = gtsam.BetweenFactorPoint2(key_i, key_j, np.zeros(2),
                                    gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(2.0 * dt / tau)))
     pull = gtsam.PriorFactorPoint2(key_j, np.zeros(2),
-                                   gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(tau / (2.0 * max(dt, 1e-6)))))
+                                   gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(2.0 * tau / max(dt, 1e-6))))
     return rw, pull
+
+
+def gauss_markov_start_sigma(sigma: float, step: str = "builtin") -> float:
+    """Prior std of a chain's first bias: ``sigma`` for the exact step; ``sqrt(2) sigma`` for the built-in one,
+    whose interior pull adds the rest, so that the first bias too has the variance ``sigma²``."""
+    return float(sigma) * (np.sqrt(2.0) if step == "builtin" else 1.0)
 
 
 def gps_bias_factor(index: int, receiver: int, p_enu: np.ndarray, cov_enu: np.ndarray, kernel: str | None,

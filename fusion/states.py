@@ -76,7 +76,8 @@ class ErrorStates:
         st = self.conf
         graph, kinds = gtsam.NonlinearFactorGraph(), []
         keys = ([(F.odom_state_key(s), [st["scale_sigma"], st["gyro_bias_sigma"]])] if self.odometry else []) + [
-            (F.gps_bias_key(s, r), [st["gps_bias_sigma"]] * 2) for r in range(len(self.receivers))]
+            (F.gps_bias_key(s, r), [F.gauss_markov_start_sigma(st["gps_bias_sigma"], st["gps_bias_step"])] * 2)
+            for r in range(len(self.receivers))]
         means = [np.zeros(2)] * len(keys)
         if self.map_offset:
             mean, sig = self.areas.prior(self.area[s])
@@ -100,7 +101,7 @@ class ErrorStates:
             kinds.append("state")
         for r in range(len(self.receivers)):
             for f in F.gauss_markov_factors(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
-                                            st["gps_bias_sigma"], st["gps_bias_tau_s"]):
+                                            st["gps_bias_sigma"], st["gps_bias_tau_s"], st["gps_bias_step"]):
                 graph.add(f)
                 kinds.append("state")
         if self.map_offset:

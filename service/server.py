@@ -136,8 +136,10 @@ class VehicleWorker:
             self.wake.wait(0.05)
             self.wake.clear()
             try:
-                self._drain_fifo()
+                # images first, then the measurements: callbacks run in arrival order, so every odometry and
+                # GPS message that arrived before a collected image is in the engine before that image is fused
                 self._collect_images()
+                self._drain_fifo()
                 self._process_newest_set()
                 self._publish(self.proc.pop_pending())
             except Exception as e:  # a bug must not kill the vehicle: report and go on

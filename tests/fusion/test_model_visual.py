@@ -211,3 +211,38 @@ def test_simulator_drives_bring_their_odometry_error_model():
     assert _sensor_spec(stated, {})["odometry"] == {"lateral_sigma": 0.01, "yaw_sigma_per_m": SIM_ODOM_RESIDUAL[1]}
     other = SimpleNamespace(meta={"noise": {"odom_scale": 0.015}})   # fusion.synthetic: flat, no spec
     assert _sensor_spec(other, {"gps": {}}) == {"gps": {}}
+
+
+def test_drives_bring_their_gps_bias_model():
+    """A drive that states its receiver's Gauss-Markov bias (meta.json noise.gps, as pureacl sim and the KITTI
+    OXTS case write it) gets it as the engine's bias state model; a configured one wins; the rest keep the
+    defaults."""
+    from types import SimpleNamespace
+
+    from fusion.drift import _sensor_spec
+
+    kitti = SimpleNamespace(meta={"noise": {"gps": {"white_sigma_m": 3.0, "bias_sigma_m": 1.5, "bias_tau_s": 30}}})
+    assert _sensor_spec(kitti, {}) == {"states": {"gps_bias_sigma": 1.5, "gps_bias_tau_s": 30.0}}
+    mine = _sensor_spec(kitti, {"states": {"gps_bias_sigma": 4.0}})
+    assert mine["states"] == {"gps_bias_sigma": 4.0, "gps_bias_tau_s": 30.0}
+    assert "odometry" not in mine                      # no odometry spec: its defaults stay
+    assert _sensor_spec(SimpleNamespace(meta={}), {"states": {"odometry": False}}) == {"states": {"odometry": False}}
+
+
+def test_kitti_oxts_case_states_its_receiver(tmp_path):
+    """The KITTI OXTS case writes the receiver model it draws from into meta.json."""
+    import json
+    import os
+    from pathlib import Path
+
+    import pytest
+
+    from fusion.cases import kitti_case_conf, write_kitti_oxts_drive
+
+    sample = Path(os.environ.get("PUREACL_KITTI_SAMPLE", "../shared/data/kitti_raw_sample"))
+    if not any(sample.glob("*/*_sync")):
+        pytest.skip(f"KITTI raw sample not found at {sample}")
+    out = write_kitti_oxts_drive(sample, tmp_path, {"gps_bias_sigma": 1.25})
+    gps = json.loads((out / "meta.json").read_text())["noise"]["gps"]
+    assert gps["bias_sigma_m"] == 1.25 and gps["bias_tau_s"] == kitti_case_conf["gps_bias_tau_s"]
+    assert gps["report_sigma_m"] == kitti_case_conf["gps_sigma"]

@@ -50,19 +50,41 @@ def test_odometry_state_factor_jacobians():
     assert np.allclose(_analytic(f, entries), _numerical(f, entries), atol=1e-6)
 
 
-def test_gauss_markov_and_gps_bias_factor_jacobians():
-    # Gauss-Markov step from built-ins: random walk + weak pull to zero; the newest bias of a long chain
-    # has the stationary variance sigma² (batch marginal of the last of 3000 steps of 0.1 s, tau 20 s)
-    sigma, tau, dt = 1.5, 20.0, 0.1
+def _gm_chain(step: str, sigma: float, tau: float, dt: float, n: int) -> gtsam.Marginals:
     g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
-    g.add(F.point_prior(F.gps_bias_key(0), [sigma, sigma]))
+    s0 = F.gauss_markov_start_sigma(sigma, step)
+    g.add(F.point_prior(F.gps_bias_key(0), [s0, s0]))
     v.insert(F.gps_bias_key(0), np.zeros(2))
-    for i in range(1, 3000):
-        for f in F.gauss_markov_factors(F.gps_bias_key(i - 1), F.gps_bias_key(i), dt, sigma, tau):
+    for i in range(1, n):
+        for f in F.gauss_markov_factors(F.gps_bias_key(i - 1), F.gps_bias_key(i), dt, sigma, tau, step):
             g.add(f)
         v.insert(F.gps_bias_key(i), np.zeros(2))
-    P = gtsam.Marginals(g, v).marginalCovariance(F.gps_bias_key(2999))
-    assert np.allclose(P, sigma**2 * np.eye(2), rtol=0.03)
+    return gtsam.Marginals(g, v)
+
+
+def test_gauss_markov_chain_has_the_process_statistics():
+    """A chain of Gauss-Markov steps (3000 of 0.1 s, tau 20 s) as a prior has the process's variance sigma² and
+    correlation exp(-|t| / tau) at its first and interior biases, for both steps; the exact step's newest bias
+    too, the built-in's newest 2 sigma² (no boundary term). (The pull of rounds 1-6 gave the interior
+    sigma² / 2 and correlation exp(-2 |t| / tau): this test fails on it.)"""
+    sigma, tau, dt, n = 1.5, 20.0, 0.1, 3000
+    for step, newest in (("exact", 1.0), ("builtin", 2.0)):
+        m = _gm_chain(step, sigma, tau, dt, n)
+        for k in (0, n // 2):
+            assert np.allclose(m.marginalCovariance(F.gps_bias_key(k)), sigma**2 * np.eye(2), rtol=0.03), (step, k)
+        assert np.allclose(m.marginalCovariance(F.gps_bias_key(n - 1)), newest * sigma**2 * np.eye(2), rtol=0.03)
+        i, j = F.gps_bias_key(n // 2), F.gps_bias_key(n // 2 + int(tau / dt))
+        keys = gtsam.KeyVector()
+        keys.append(i)
+        keys.append(j)
+        joint = m.jointMarginalCovariance(keys)
+        corr = joint.at(i, j)[0, 0] / sigma**2
+        assert abs(corr - np.exp(-1.0)) < 0.02, (step, corr)
+    with pytest.raises(ValueError, match="Gauss-Markov step"):
+        F.gauss_markov_factors(F.gps_bias_key(0), F.gps_bias_key(1), dt, sigma, tau, "euler")
+
+
+def test_gps_bias_factor_jacobians():
     g = F.gps_bias_factor(0, 0, np.array([2.0, 0.5]), np.eye(2), None, 0.0)
     entries = [(frame_key(0), gtsam.Pose2(3.0, -1.0, 0.8)), (F.gps_bias_key(0), np.array([0.4, -0.2]))]
     assert np.allclose(_analytic(g, entries), _numerical(g, entries), atol=1e-7)
