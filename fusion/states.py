@@ -34,6 +34,8 @@ class ErrorStates:
         self.conf = st
         self.odometry = bool(st["odometry"])
         self.receivers: list[str] = list(st["gps_receivers"]) if st["gps_bias"] else []
+        if st["gps_bias_step"] not in F.GM_STEPS:
+            raise ValueError(f"states.gps_bias_step {st['gps_bias_step']!r}: choose from {F.GM_STEPS}")
         if len(self.receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self.areas = MapAreas(conf["map_offset"])

@@ -84,6 +84,17 @@ def test_gauss_markov_chain_has_the_process_statistics():
         F.gauss_markov_factors(F.gps_bias_key(0), F.gps_bias_key(1), dt, sigma, tau, "euler")
 
 
+def test_unknown_gauss_markov_step_is_refused_at_construction():
+    from fusion.engine import FusionEngine
+    from pureacl.config import merge_strict
+    from pureacl.geometry import GeoOrigin
+
+    conf = merge_strict(default_conf, {"states": {"gps_bias_step": "euler"}})
+    with pytest.raises(ValueError, match="gps_bias_step"):
+        FusionEngine(conf, GeoOrigin(48.0, 11.0, 0.0))
+    FusionEngine(merge_strict(default_conf, {"states": {"gps_bias_step": "exact"}}), GeoOrigin(48.0, 11.0, 0.0))
+
+
 def test_gps_bias_factor_jacobians():
     g = F.gps_bias_factor(0, 0, np.array([2.0, 0.5]), np.eye(2), None, 0.0)
     entries = [(frame_key(0), gtsam.Pose2(3.0, -1.0, 0.8)), (F.gps_bias_key(0), np.array([0.4, -0.2]))]
