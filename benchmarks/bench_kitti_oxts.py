@@ -39,24 +39,28 @@ def _nees(gt, est, cov) -> float:
     return float(nees(gt[ok], est[ok], cov[ok])["mean"])
 
 
+def gps_odometry(drive: Drive, conf: dict) -> dict:
+    """ATE and mean NEES of GPS + odometry alone (with the drive's sensor spec), online (as first published)
+    and offline (batch): ``gps_odometry`` and ``gps_odometry_offline``."""
+    conf = {**conf, "engine": _sensor_spec(drive, conf["engine"])}   # the drive's sensor spec, as run_drift
+    est, cov, eng = run_online(drive, None, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
+    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
+    off, off_cov = np.full_like(drive.gt_pose, np.nan), np.full((len(drive.gt_pose), 3, 3), np.nan)
+    rows = np.searchsorted(drive.gt_stamp, s)
+    off[rows], off_cov[rows] = poses, info["cov_map"]
+    out = {}
+    for name, e, c in (("gps_odometry", est, cov), ("gps_odometry_offline", off, off_cov)):
+        ok = np.isfinite(e[:, 0])
+        out[name] = {"ate_rmse": summary(drive.gt_pose[ok], e[ok])["ate_rmse"], "nees": _nees(drive.gt_pose, e, c)}
+    return out
+
+
 def consistency(drive: Drive, conf: dict) -> dict:
     """ATE and mean NEES of the four fused estimates on one drive."""
     res = run_drift(drive, conf)
-    conf = {**conf, "engine": _sensor_spec(drive, conf["engine"])}   # the drive's sensor spec, as run_drift
-    out = {m: {"ate_rmse": res.table[m]["ate_rmse"]} for m in ("fused_online", "fused_offline", "gps_odometry")}
-    out["fused_online"]["nees"] = res.stats["nees_mean"]["fused_online"]
-    out["fused_offline"]["nees"] = res.stats["nees_mean"]["fused_offline"]
-    est, cov, eng = run_online(drive, None, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
-    out["gps_odometry"]["nees"] = _nees(drive.gt_pose, est, cov)
-    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
-    off = np.full_like(drive.gt_pose, np.nan)
-    off_cov = np.full((len(off), 3, 3), np.nan)
-    rows = np.searchsorted(drive.gt_stamp, s)
-    off[rows], off_cov[rows] = poses, info["cov_map"]
-    ok = np.isfinite(off[:, 0])
-    out["gps_odometry_offline"] = {"ate_rmse": summary(drive.gt_pose[ok], off[ok])["ate_rmse"],
-                                   "nees": _nees(drive.gt_pose, off, off_cov)}
-    return out
+    out = {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees": res.stats["nees_mean"][m]}
+           for m in ("fused_online", "fused_offline")}
+    return {**out, **gps_odometry(drive, conf)}
 
 
 def sharpest_turn(drive: Drive, span_s: float = 3.0) -> tuple[float, float]:

@@ -15,7 +15,6 @@ the fused ones, with simulated PureACL fixes). It reports the mean NEES (x, y, y
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import time
 from pathlib import Path
@@ -23,71 +22,38 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from fusion.drift import _engine_conf, _sensor_spec, drift_conf, run_online
+from fusion.drift import _sensor_spec, drift_conf
 from fusion.drive import Drive
-from fusion.metrics import summary
-from fusion.smoother import smooth_log
 from pureacl.config import merge_strict, parse_overrides
-from pureacl.sim.assets import EPOCH0, DriveSpec, drive_motion, town_origin, town_seed
+from pureacl.sim.assets import EPOCH0, DriveSpec, TownAssets, drive_motion
 from pureacl.sim.defaults import DEFAULT_CONF as SIM_DEFAULT
-from pureacl.sim.motion import gps_errors, odometry
-from pureacl.sim.town import make_town
+from pureacl.sim.generate import sensor_readings
 
-from .bench_kitti_oxts import _nees, consistency
+from .bench_kitti_oxts import consistency, gps_odometry
 
 METHODS = ("gps_odometry", "gps_odometry_offline", "fused_online", "fused_offline")
-
-
-class _Town:
-    """What :func:`drive_motion` needs of a town (no satellite map, no scenes)."""
-
-    def __init__(self, conf: dict, town: int):
-        self.seed = town_seed(conf, town)
-        self.origin = town_origin(conf, town)
-        self.town = make_town(self.seed, conf["town"])
 
 
 def sim_drive(conf: dict, town: int, frames: int) -> Drive:
     """One drive of town ``town`` as ``pureacl sim`` logs it, held in memory (no images).
 
     Returns a :class:`fusion.drive.Drive` whose ``meta["noise"]`` is the simulator's error spec."""
-    assets = _Town(conf, town)
+    assets = TownAssets(conf, town)          # its satellite map and scenes are built lazily: never here
     spec = DriveSpec(town, 0, "train", frames, "summer", 100)
     traj = drive_motion(conf, assets, spec)
-    rate = conf["drive"]["rate_hz"]
-    frame_t = np.arange(frames) / rate
+    frame_t = np.arange(frames) / conf["drive"]["rate_hz"]
     gt = traj.at(frame_t)
-    rng = np.random.default_rng([assets.seed, 19, spec.index])
-    g, o = conf["gps"], conf["odom"]
-    t_gps = np.arange(0, frame_t[-1] + 1e-9, 1.0 / g["rate_hz"])
-    err = gps_errors(rng, t_gps, g)
-    st = traj.at(t_gps)
-    lat, lon, _ = assets.origin.from_enu(st["x"] + err["total"][:, 0], st["y"] + err["total"][:, 1], err["alt"])
-    var = g["report_sigma_m"] ** 2
-    gps = np.column_stack([EPOCH0 + t_gps, lat, lon, np.full_like(t_gps, var), np.zeros_like(t_gps),
-                           np.full_like(t_gps, var)])
-    odo = odometry(rng, traj, o)
-    n = len(odo["t"])
+    r = sensor_readings(conf, assets, spec, traj, frame_t)
+    t, var, odo = r["t_gps"], r["var"], r["odom"]
+    gps = np.column_stack([EPOCH0 + t, r["lat"], r["lon"], np.full_like(t, var), np.zeros_like(t),
+                           np.full_like(t, var)])
+    o, n = conf["odom"], len(odo["t"])
     odom = np.column_stack([EPOCH0 + odo["t"], odo["v"], odo["yaw_rate"], np.full(n, o["v_sigma"] ** 2),
                             np.full(n, o["yaw_rate_sigma"] ** 2)])
-    meta = {"origin": assets.origin.to_dict(), "noise": {"gps": g, "odom": o}}
+    meta = {"origin": assets.origin.to_dict(), "noise": {"gps": conf["gps"], "odom": o}}
     pose = np.column_stack([gt["x"], gt["y"], gt["yaw"]])
     return Drive(f"town{town}", Path(f"/nonexistent/town{town}"), assets.origin, meta, EPOCH0 + frame_t,
                  np.arange(frames), pose, gps, odom)
-
-
-def gps_odometry(drive: Drive, conf: dict) -> dict:
-    """ATE and mean NEES of GPS + odometry alone, online (as first published) and offline (batch)."""
-    est, cov, eng = run_online(drive, None, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
-    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
-    off, off_cov = np.full_like(est, np.nan), np.full_like(cov, np.nan)
-    rows = np.searchsorted(drive.gt_stamp, s)
-    off[rows], off_cov[rows] = poses, info["cov_map"]
-    out = {}
-    for name, e, c in (("gps_odometry", est, cov), ("gps_odometry_offline", off, off_cov)):
-        ok = np.isfinite(e[:, 0])
-        out[name] = {"ate_rmse": summary(drive.gt_pose[ok], e[ok])["ate_rmse"], "nees": _nees(drive.gt_pose, e, c)}
-    return out
 
 
 def run(drives: int, frames: int, overrides: dict, first_town: int = 1000, fused: bool = False,

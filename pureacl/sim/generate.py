@@ -56,6 +56,19 @@ def _fmt(v) -> str:
     return v if isinstance(v, str) else (str(int(v)) if isinstance(v, (int, np.integer)) else f"{float(v):.9f}")
 
 
+def sensor_readings(conf: dict, assets: TownAssets, spec: DriveSpec, traj: Trajectory, frame_t: np.ndarray) -> dict:
+    """The drive's GPS fixes (``t_gps`` [M] s from the drive start, ``lat``/``lon``/``alt`` [M], reported
+    variance ``var`` m²) and wheel odometry (``odom``: :func:`~pureacl.sim.motion.odometry`), seeded per drive."""
+    rng = np.random.default_rng([assets.seed, 19, spec.index])
+    g = conf["gps"]
+    t_gps = np.arange(0, frame_t[-1] + 1e-9, 1.0 / g["rate_hz"])
+    err = gps_errors(rng, t_gps, g)
+    st = traj.at(t_gps)
+    lat, lon, alt = assets.origin.from_enu(st["x"] + err["total"][:, 0], st["y"] + err["total"][:, 1], err["alt"])
+    return {"t_gps": t_gps, "lat": lat, "lon": lon, "alt": alt, "var": g["report_sigma_m"] ** 2,
+            "odom": odometry(rng, traj, conf["odom"])}
+
+
 def write_logs(root: Path, conf: dict, assets: TownAssets, spec: DriveSpec, rig: Rig, traj: Trajectory,
                frame_t: np.ndarray, frame_paths: list[list[str]]) -> dict:
     """Plain logs of a drive (``docs/CONTRACTS.md`` "Drive logs") plus the JSON-lines measurement log."""
@@ -66,17 +79,11 @@ def write_logs(root: Path, conf: dict, assets: TownAssets, spec: DriveSpec, rig:
     lat, lon, _ = origin.from_enu(gt["x"], gt["y"], 0.0)
     _write_csv(d / "gt.csv", "stamp,frame,x,y,yaw,lat,lon",
                [(ep + t, i, gt["x"][i], gt["y"][i], gt["yaw"][i], lat[i], lon[i]) for i, t in enumerate(frame_t)])
-    rng = np.random.default_rng([assets.seed, 19, spec.index])
-    g = conf["gps"]
-    t_gps = np.arange(0, frame_t[-1] + 1e-9, 1.0 / g["rate_hz"])
-    err = gps_errors(rng, t_gps, g)
-    st = traj.at(t_gps)
-    glat, glon, galt = origin.from_enu(st["x"] + err["total"][:, 0], st["y"] + err["total"][:, 1], err["alt"])
-    var = g["report_sigma_m"] ** 2
+    g, o = conf["gps"], conf["odom"]
+    r = sensor_readings(conf, assets, spec, traj, frame_t)
+    t_gps, glat, glon, galt, var, odo = r["t_gps"], r["lat"], r["lon"], r["alt"], r["var"], r["odom"]
     _write_csv(d / "gps.csv", "stamp,lat,lon,alt,cov_ee,cov_en,cov_nn",
                [(ep + t, glat[i], glon[i], galt[i], var, 0.0, var) for i, t in enumerate(t_gps)])
-    o = conf["odom"]
-    odo = odometry(rng, traj, o)
     _write_csv(d / "odom.csv", "stamp,v,yaw_rate,var_v,var_yaw_rate",
                [(ep + t, odo["v"][i], odo["yaw_rate"][i], o["v_sigma"] ** 2, o["yaw_rate_sigma"] ** 2)
                 for i, t in enumerate(odo["t"])])
