@@ -24,11 +24,13 @@ logs one warning and falls back to PyTorch.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import platform
 import sys
 import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -66,6 +68,33 @@ def build_dir() -> Path:
     return root / tag
 
 
+@contextlib.contextmanager
+def build_guard(out: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``out/.pureacl_build.lock`` while the extension is loaded or
+    built, and clear a stale ``torch.utils.cpp_extension`` baton (``out/lock``) under it.
+
+    torch's baton is a plain file that a killed build leaves behind, after which every later load
+    waits for it forever. The ``flock`` is released by the kernel when its process dies, so a baton
+    found while holding it belongs to no running build of ours and is removed (one warning).
+    Where ``fcntl`` does not exist (Windows), torch's baton alone guards the build.
+    """
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    with open(out / ".pureacl_build.lock", "a+") as fh:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+        try:
+            baton = out / "lock"
+            if baton.exists():
+                log.warning("removing a stale C++ build lock left by a killed build: %s", baton)
+                baton.unlink(missing_ok=True)
+            yield
+        finally:
+            fcntl.flock(fh.fileno(), fcntl.LOCK_UN)
+
+
 def extension(required: bool = False):
     """The compiled kernels module (built on first call), or None where it cannot be built
     (one warning; ``required``: raise instead)."""
@@ -78,8 +107,9 @@ def extension(required: bool = False):
                 out.mkdir(parents=True, exist_ok=True)
                 log.info("loading the LM C++ kernels from %s (the first build takes about a minute)", out)
                 flags = ["-O3", "-fopenmp-simd", *ARCH_FLAGS.get(cpu_capability(), [])]
-                _state["module"] = load("pureacl_lm_kernels", [str(SOURCE)], extra_cflags=flags,
-                                        build_directory=str(out), verbose=False)
+                with build_guard(out):
+                    _state["module"] = load("pureacl_lm_kernels", [str(SOURCE)], extra_cflags=flags,
+                                            build_directory=str(out), verbose=False)
             except Exception as e:  # no compiler, no ninja, no Python headers, ...
                 _state["error"] = e
                 log.warning("LM C++ kernels unavailable, using the PyTorch path: %s", str(e).splitlines()[0]
