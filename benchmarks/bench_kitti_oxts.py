@@ -39,12 +39,16 @@ def _nees(gt, est, cov) -> float:
     return float(nees(gt[ok], est[ok], cov[ok])["mean"])
 
 
-def gps_odometry(drive: Drive, conf: dict) -> dict:
+def gps_odometry(drive: Drive, conf: dict, online: tuple[np.ndarray, np.ndarray, list[dict]] | None = None) -> dict:
     """ATE and mean NEES of GPS + odometry alone (with the drive's sensor spec), online (as first published)
-    and offline (batch): ``gps_odometry`` and ``gps_odometry_offline``."""
+    and offline (batch): ``gps_odometry`` and ``gps_odometry_offline``. ``online``: (estimates [K, 3],
+    covariances [K, 3, 3], measurement log) of an online run already made (``run_drift`` makes one)."""
     conf = {**conf, "engine": _sensor_spec(drive, conf["engine"])}   # the drive's sensor spec, as run_drift
-    est, cov, eng = run_online(drive, None, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
-    s, poses, info = smooth_log(eng.to_log(), drive.origin, _engine_conf(conf))
+    if online is None:
+        est, cov, eng = run_online(drive, None, copy.deepcopy(_engine_conf(conf)), conf["visual"]["delay_s"])
+        online = (est, cov, eng.to_log())
+    est, cov, log = online
+    s, poses, info = smooth_log(log, drive.origin, _engine_conf(conf))
     off, off_cov = np.full_like(drive.gt_pose, np.nan), np.full((len(drive.gt_pose), 3, 3), np.nan)
     rows = np.searchsorted(drive.gt_stamp, s)
     off[rows], off_cov[rows] = poses, info["cov_map"]
@@ -56,11 +60,12 @@ def gps_odometry(drive: Drive, conf: dict) -> dict:
 
 
 def consistency(drive: Drive, conf: dict) -> dict:
-    """ATE and mean NEES of the four fused estimates on one drive."""
+    """ATE and mean NEES of the four fused estimates on one drive (GPS + odometry online run once, by run_drift)."""
     res = run_drift(drive, conf)
     out = {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees": res.stats["nees_mean"][m]}
            for m in ("fused_online", "fused_offline")}
-    return {**out, **gps_odometry(drive, conf)}
+    online = (res.traj["gps_odometry"], res.gps_odometry_cov, res.gps_odometry_log)
+    return {**out, **gps_odometry(drive, conf, online)}
 
 
 def sharpest_turn(drive: Drive, span_s: float = 3.0) -> tuple[float, float]:

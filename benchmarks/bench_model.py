@@ -36,6 +36,7 @@ from pureacl.model.camera_fusion import fuse_levels
 from pureacl.model.embedding import pixel_grid
 from pureacl.model.keypoints import sample_maps
 from pureacl.model.optimizer import LevelProblem, make_sat_level, optimize_level
+from pureacl.runtime import malloc_settings, tune_malloc
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
 NOTES = """\
@@ -252,8 +253,11 @@ def main() -> None:
     ap.add_argument("--json", default=None, help="write every figure here under stable keys "
                     "(front.frame_ms, front.lm_ms, ..., surround.*, gauge_us)")
     ap.add_argument("--checkpoint", default=None, help="time this checkpoint's model (default: the default config)")
+    ap.add_argument("--no-tune-malloc", action="store_true",
+                    help="leave glibc malloc as it is (pureacl.runtime.tune_malloc: what the pureacl commands set)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    malloc = {} if args.no_tune_malloc else (malloc_settings() if tune_malloc() else {})
     if args.checkpoint:
         from pureacl.model import load_model
 
@@ -263,12 +267,14 @@ def main() -> None:
     with torch.inference_mode():  # builds the LM kernels on first use
         kernels = lm_fast.kernels_for_maps(torch.zeros(1), model.conf["optimizer"]["backend"])
     figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint,
-                     "lm_backend": "cpp" if kernels is not None else "torch"}
+                     "lm_backend": "cpp" if kernels is not None else "torch", "malloc": malloc}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
     lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
              f"{args.threads} thread(s), best / median of {args.repeats} repeats, best of {args.runs} runs, ms; "
-             f"load average {load:.1f} at the start",
+             f"load average {load:.1f} at the start; glibc malloc "
+             + (f"tuned ({malloc['mmap_mb']} MiB mmap / {malloc['trim_mb']} MiB trim threshold, "
+                "pureacl.runtime.tune_malloc)" if malloc else "as it is (`--no-tune-malloc` or not glibc)"),
              f"- parameters: {num_parameters(model):,} ({args.checkpoint or 'default config'}); LM backend: "
              f"{figures['lm_backend']} (`optimizer.backend` / `$PUREACL_LM_BACKEND`; the 'PyTorch path' rows force "
              "`torch`)", ""]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import heapq
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
@@ -46,6 +46,8 @@ class DriftResult:
     table: dict[str, dict[str, float]]    # method -> {ate_rmse, rpe_100m, max, coverage}
     nees: dict[str, float]
     stats: dict
+    gps_odometry_cov: np.ndarray | None = None   # [K, 3, 3] map axes, as published online (NaN: no estimate)
+    gps_odometry_log: list[dict] = field(default_factory=list)  # that engine's measurement log
 
 
 def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
@@ -189,7 +191,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
     vc = conf["visual"]
     gt = drive.gt_pose
     traj = {"odometry": dead_reckon(drive, _engine_conf(conf)["odometry"])}
-    traj["gps_odometry"], gps_cov, _ = _online(drive, None, conf)
+    traj["gps_odometry"], gps_cov, gps_eng = _online(drive, None, conf)
     if closed_loop is not None:
         visual = []
         traj["fused_online"], cov, eng = _online(drive, visual, conf, closed_loop)
@@ -225,7 +227,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
                            "gps_odometry": _nees_mean(gt, traj["gps_odometry"], gps_cov)},
              "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
              "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
-    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats)
+    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log())
 
 
 def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:

@@ -86,6 +86,9 @@ COMMANDS: dict[str, tuple[str, Callable[[], ModuleType]]] = {
 }
 
 
+# commands that run no per-frame tensor work: the allocator is left alone (pureacl.runtime.tune_malloc)
+LIGHT_COMMANDS = frozenset({"info", "smooth", "replay", "echo"})
+
 # a ``key=value`` config override: dotted key, then "="
 OVERRIDE = re.compile(r"^[A-Za-z_][\w\-]*(\.[\w\-]+)*=")
 
@@ -135,6 +138,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 0
+    if args.command not in LIGHT_COMMANDS:
+        from pureacl.runtime import tune_malloc
+
+        tune_malloc()
     return int(COMMANDS[args.command][1]().run(args) or 0)
 
 

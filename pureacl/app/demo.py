@@ -85,7 +85,8 @@ class DemoError(RuntimeError):
     """The demo cannot run as configured (e.g. its town is one the weights were trained on)."""
 
 
-METHODS = ("GPS only", "odometry only", "visual only (PureACL)", "fused online", "smoothed offline")
+AFTER_STARTUP = "fused online, after start-up"
+METHODS = ("GPS only", "odometry only", "visual only (PureACL)", "fused online", AFTER_STARTUP, "smoothed offline")
 COLUMNS = ("method", "poses", "ATE RMSE (m)", "lateral RMSE (m)", "longitudinal RMSE (m)", "yaw RMSE (deg)")
 
 
@@ -392,7 +393,8 @@ def smooth_journal(journal: Path, origin, fusion_conf: dict) -> tuple[np.ndarray
 
 
 def evaluate(drive_dir: Path, online: dict, journal: Path, svc_conf: dict) -> dict[str, dict[str, np.ndarray]]:
-    """Error series of the five methods."""
+    """Error series of the methods (METHODS): the fused online poses also without the provisional ones
+    published before start-up (``initializing``)."""
     drive = read_drive(drive_dir)
     gt_t, gt = drive.gt_stamp, drive.gt_pose
     t_gps, gps = gps_track(drive)
@@ -406,6 +408,7 @@ def evaluate(drive_dir: Path, online: dict, journal: Path, svc_conf: dict) -> di
         s_off, p_off = np.zeros(0), np.zeros((0, 3))
     series = {"GPS only": (t_gps, gps), "odometry only": (gt_t, odo),
               "visual only (PureACL)": arr(online["visual"]), "fused online": arr(online["fused"]),
+              AFTER_STARTUP: arr([p for p in online["fused"] if not p.get("initializing", False)]),
               "smoothed offline": (s_off, p_off)}
     return {k: error_series(gt_t, gt, t, p) for k, (t, p) in series.items()}
 
@@ -472,6 +475,7 @@ def satellite_background(drive_dir: Path, size_px: int = 1200) -> tuple[np.ndarr
 def write_report(out: Path, conf: dict, drive_dir: Path, checkpoint: Path, svc_conf: dict, online: dict,
                  series: dict, rows: list[dict], details: dict) -> Path:
     gt_t, gt = series["odometry only"]["stamps"], series["odometry only"]["gt"]
+    series = {k: s for k, s in series.items() if k != AFTER_STARTUP}  # the same poses as fused online's
     fused = online["fused"]
     tracks = {k: s["est"] for k, s in series.items()}
     cov = np.array([p["cov"] for p in fused], float).reshape(-1, 3, 3)

@@ -42,7 +42,7 @@ def test_tiny_demo_end_to_end(tmp_path, capsys, shipped_front):
     printed = capsys.readouterr().out
     assert rc == 0, printed
     res = json.loads((out / "results.json").read_text())
-    # the table: five rows, each with poses and finite figures, printed too
+    # the table: one row per method, each with poses and finite figures, printed too
     assert [r["method"] for r in res["rows"]] == list(METHODS)
     for r in res["rows"]:
         assert r["poses"] > 0, r
