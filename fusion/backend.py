@@ -36,10 +36,23 @@ class Backend:
         self.conf = conf
         self.fixed_lag = conf["mode"] == "fixed_lag"
         self.factorization = conf["isam2"]["factorization"]
-        self.solver = self._make(self.factorization)
+        self._set_solver(self._make(self.factorization))
         self.max_stamp = -np.inf
         self.fallbacks = 0
         self.updates = 0
+
+    def _set_solver(self, solver) -> None:
+        """Use ``solver``, holding a Python handle on its linearisation point.
+
+        pybind11 passes a ``CustomFactor`` callback a C++ ``Values`` by reference only when Python already
+        holds a handle on that very object; otherwise it copies it. iSAM2 linearises at its internal
+        ``theta_``, so without the handle every Python factor (GPS bias, odometry state, PureACL with map
+        offset) copied every variable of the solver on every linearisation: a cost that grew with the graph
+        (5x on 1500 frames of a full-mode graph, docs/BENCHMARKS.md "Offline batch"). The handle is never
+        read; it is dropped with the solver."""
+        self._theta = None
+        self.solver = solver
+        self._theta = solver.getLinearizationPoint()
 
     def _make(self, factorization: str):
         params = make_isam2_params(self.conf["isam2"], factorization)
@@ -102,7 +115,7 @@ class Backend:
                 old_stamps[gtsam.Symbol(k).index()] = t
         old_stamps.update(stamps)
         self.factorization = "QR"
-        self.solver = self._make("QR")
+        self._set_solver(self._make("QR"))
         self._update(self.solver, clean, all_values, old_stamps)
         self.fallbacks += 1
 

@@ -1,8 +1,9 @@
 """Batch smoothing over a whole factor graph: the part shared by :meth:`FusionEngine.smooth` and ``pureacl smooth``.
 
-Plain functions of (graph, values): Levenberg-Marquardt to tight tolerances, the marginals (one
-Cholesky-then-QR fallback for both), a segment's factors on its own frames, and the odometry-link test
-that decides whether two segments of a drive belong to one graph. Nothing here holds engine state.
+Plain functions of (graph, values): Levenberg-Marquardt to tight tolerances (a loop of its own, see
+:func:`batch_optimize`), the marginals (Cholesky, QR where Cholesky fails), a segment's factors on its
+own frames, and the odometry-link test that decides whether two segments of a drive belong to one
+graph. Nothing here holds engine state.
 """
 
 from __future__ import annotations
@@ -18,18 +19,58 @@ from .adapter import frame_key
 __all__ = ["batch_optimize", "marginals", "frame_marginals_map", "segment_factors", "link_consistent"]
 
 
-def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100
-                   ) -> gtsam.Values:
-    """LM to tight tolerances (QR fallback when Cholesky finds the system indeterminate)."""
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(max_iterations)
-    params.setRelativeErrorTol(1e-14)
-    params.setAbsoluteErrorTol(1e-14)
+def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100,
+                   rel_tol: float = 1e-14, abs_tol: float = 1e-14) -> gtsam.Values:
+    """Levenberg-Marquardt to tight tolerances (``rel_tol`` / ``abs_tol`` on the error decrease), GTSAM's
+    defaults otherwise: damping ``lambda I`` on every variable, from 1e-5, times 10 on a rejected step and
+    divided by 10 on an accepted one, up to 1e5.
+
+    The loop runs here rather than in ``gtsam.LevenbergMarquardtOptimizer`` because of the Python
+    ``CustomFactor``s (GPS bias, odometry state, PureACL with map offset): pybind11 hands each callback a
+    *copy* of any ``Values`` that Python does not own, so inside GTSAM's optimizer every custom factor's
+    linearisation copied the whole trajectory's values, a cost quadratic in the drive's length (0.8 s per
+    iteration on the demo's 451 frames, about 20 min for a 2000-frame drive). Linearised from here, the
+    values are Python's and are passed by reference: the same steps, 10x faster on the demo
+    (docs/BENCHMARKS.md "Offline batch").
+    """
+    values = gtsam.Values(initial)
+    error = graph.error(values)
+    zeros = values.zeroVectors()
+    dims = [(k, zeros.at(k).shape[0]) for k in values.keys()]
+    lam = _LAMBDA_INITIAL
+    for _ in range(max_iterations):
+        lin = graph.linearize(values)
+        while True:
+            step = _damped_step(lin, dims, lam)
+            if step is not None:
+                new = values.retract(step)
+                new_error = graph.error(new)
+                if new_error <= error:
+                    break
+            lam *= _LAMBDA_FACTOR
+            if lam > _LAMBDA_MAX:
+                return values       # no step lowers the error: converged as far as LM can tell
+        decrease = error - new_error
+        values, error = new, new_error
+        lam = max(lam / _LAMBDA_FACTOR, _LAMBDA_MIN)
+        if error <= 0.0 or decrease <= abs_tol or decrease <= rel_tol * (error + decrease):
+            break
+    return values
+
+
+_LAMBDA_INITIAL, _LAMBDA_FACTOR, _LAMBDA_MAX, _LAMBDA_MIN = 1e-5, 10.0, 1e5, 1e-12
+
+
+def _damped_step(lin: gtsam.GaussianFactorGraph, dims: list[tuple[int, int]], lam: float) -> gtsam.VectorValues | None:
+    """The LM step of ``lin`` with damping ``lam I`` (None: the damped system could not be factored)."""
+    damped = lin.clone()
+    r = float(np.sqrt(lam))
+    for key, d in dims:
+        damped.push_back(gtsam.JacobianFactor(key, r * np.eye(d), np.zeros(d), gtsam.noiseModel.Unit.Create(d)))
     try:
-        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
-    except RuntimeError:
-        params.setLinearSolverType("MULTIFRONTAL_QR")
-        return gtsam.LevenbergMarquardtOptimizer(graph, initial, params).optimize()
+        return damped.optimize()
+    except RuntimeError:    # indeterminate at this damping: more damping
+        return None
 
 
 def marginals(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> gtsam.Marginals:

@@ -9,6 +9,7 @@ from scipy.stats import chi2
 from fusion import factors as F
 from fusion.adapter import frame_key
 from fusion.areas import MapAreas
+from fusion.backend import Backend
 from fusion.batch import batch_optimize, frame_marginals_map, link_consistent, marginals, segment_factors
 from fusion.engine import default_conf
 from fusion.gate import Gate, Measurement
@@ -159,6 +160,67 @@ def test_batch_optimize_marginals_and_segment_factors():
     seg = segment_factors(g, kinds, 2, 5, min_fixes=5)
     assert seg.size() == 3
     assert segment_factors(g, kinds, 0, 2, min_fixes=5).size() == 2    # start-up prior kept: nothing else pins it
+
+
+def _python_factor_problem(n: int):
+    """A nonlinear chain with Python CustomFactors (GPS with a bias, robust), far from its optimum."""
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    rng = np.random.default_rng(3)
+    g.add(F.prior_factor(0, gtsam.Pose2(), np.eye(3) * 1e-2))
+    for k in range(n):
+        v.insert(frame_key(k), gtsam.Pose2(k + rng.normal(0, 2.0), rng.normal(0, 2.0), rng.normal(0, 0.5)))
+        v.insert(F.gps_bias_key(k), np.zeros(2))
+        f = F.gps_bias_factor(k, 0, np.array([k * np.cos(0.1 * k), np.sin(0.3 * k)]), np.eye(2), "huber", 1.5)
+        g.add(f)
+        g.add(F.point_prior(F.gps_bias_key(k), [1.0, 1.0], np.zeros(2)))
+        if k:
+            g.add(gtsam.BetweenFactorPose2(frame_key(k - 1), frame_key(k), gtsam.Pose2(1.0, 0.0, 0.1),
+                                           gtsam.noiseModel.Diagonal.Sigmas([0.1, 0.1, 0.02])))
+    return g, v
+
+
+def test_batch_optimize_reaches_gtsam_lm_optimum_with_python_factors():
+    g, v = _python_factor_problem(40)
+    p = gtsam.LevenbergMarquardtParams()
+    p.setMaxIterations(100)
+    p.setRelativeErrorTol(1e-14)
+    p.setAbsoluteErrorTol(1e-14)
+    ref = gtsam.LevenbergMarquardtOptimizer(g, v, p).optimize()
+    ours = batch_optimize(g, v)
+    assert g.error(ours) == pytest.approx(g.error(ref), rel=1e-9, abs=1e-9)
+    assert g.error(ours) < 1e-2 * g.error(v)
+    for k in range(40):
+        d = gtsam.Pose2.Logmap(ref.atPose2(frame_key(k)).between(ours.atPose2(frame_key(k))))
+        assert np.abs(d).max() < 1e-6
+    assert v.atPose2(frame_key(5)).x() != pytest.approx(ours.atPose2(frame_key(5)).x())   # input left as it was
+
+
+def test_batch_optimize_stops_where_no_step_lowers_the_error():
+    g, v = _python_factor_problem(10)
+    once = batch_optimize(g, v)
+    again = batch_optimize(g, once, max_iterations=5)
+    assert g.error(again) == pytest.approx(g.error(once), rel=1e-12, abs=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["full", "fixed_lag"])
+def test_backend_hands_python_factors_its_own_values_not_copies(mode):
+    b = Backend(_conf(mode=mode))
+    seen = []
+
+    def err(this, values, H):
+        seen.append(values)
+        x = values.atPose2(this.keys()[0])
+        if H is not None:
+            H[0] = np.eye(3)
+        return np.array([x.x() - 1.0, x.y(), x.theta()])
+
+    for k in range(3):
+        g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        v.insert(frame_key(k), gtsam.Pose2())
+        g.add(gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(3), [frame_key(k)], err))
+        b.update(g, v, {k: float(k)})
+    assert seen and all(s is b.solver.getLinearizationPoint() for s in seen)
+    assert b.estimate(2).x() == pytest.approx(1.0)
 
 
 def test_link_consistent_separates_a_jump():
