@@ -79,7 +79,7 @@ class StatesConf:
     gps_bias: bool = True
     gps_bias_sigma: float = 2.0      # m
     gps_bias_tau_s: float = 60.0     # s
-    gps_bias_step: str = "builtin"   # builtin | exact (fusion.factors.gauss_markov_factors)
+    gps_bias_step: str = "exact"     # exact | builtin (fusion.factors.gauss_markov_factors)
     gps_receivers: list[str] = list_field("default")   # names for add_gps(receiver=)
 
 

@@ -348,23 +348,25 @@ def _odom_state_error(unit: gtsam.BetweenFactorPose2, J: np.ndarray, this: gtsam
 GM_STEPS = ("builtin", "exact")
 
 
-def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: float, step: str = "builtin"
+def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: float, step: str = "exact"
                          ) -> tuple[gtsam.NonlinearFactor, ...]:
     """A first-order Gauss-Markov bias (std ``sigma``, correlation time ``tau``) over one step ``dt``.
 
-    ``exact``: the discrete step ``b_j = a b_i + w``, ``a = exp(-dt / tau)``, ``w ~ N(0, sigma² (1 - a²))``,
-    GTSAM's built-in ``JacobianFactor`` (``-a I``, ``I``) in a ``LinearContainerFactor`` (exact: Point2 is a
-    vector space).
+    ``exact`` (default since round 8): the discrete step ``b_j = a b_i + w``, ``a = exp(-dt / tau)``,
+    ``w ~ N(0, sigma² (1 - a²))``, GTSAM's built-in ``JacobianFactor`` (``-a I``, ``I``) in a
+    ``LinearContainerFactor`` (exact: Point2 is a vector space). Every bias, the newest included, has the
+    process's variance ``sigma²`` and correlation ``exp(-|t| / tau)``.
 
-    ``builtin`` (default, about 2-3x faster updates in the fixed-lag smoother): a random walk ``b_j - b_i`` of
-    diffusion ``D = 2 sigma² / tau`` and a weak zero prior on ``b_j`` of information rate ``r = 1 / (2 tau
-    sigma²)``: the continuous limit of the exact step's interior terms, ``(b' + b / tau)² / (2 D)`` with the
-    cross term integrated away. So every bias inside a chain has the process's variance ``sigma²`` and
-    correlation ``exp(-|t| / tau)``; the newest one, missing the boundary term, has ``2 sigma²`` until later
-    frames come (a conservative filter). Start a chain with :func:`gauss_markov_start_sigma`. (Until round 7
-    the pull was ``r = 2 / (tau sigma²)``, which gives the newest bias ``sigma²`` but every earlier one
-    ``sigma² / 2`` and correlation time ``tau / 2``: a 100-s mean of the bias 2.9x too certain, which made
-    GPS + odometry over-confident; docs/RESULTS.md.)"""
+    ``builtin`` (the default until round 8): a random walk ``b_j - b_i`` of diffusion ``D = 2 sigma² / tau``
+    and a weak zero prior on ``b_j`` of information rate ``r = 1 / (2 tau sigma²)``: the continuous limit
+    of the exact step's interior terms, ``(b' + b / tau)² / (2 D)`` with the cross term integrated away.
+    So every bias inside a chain has the process's variance ``sigma²`` and correlation
+    ``exp(-|t| / tau)``; the newest one, missing the boundary term, has ``2 sigma²`` until later frames
+    come (a conservative filter: on the KITTI OXTS case, GPS + odometry's mean NEES 1.92 online against
+    2.71 with the exact step, 20 seeds; docs/RESULTS.md "Round 8"). Start a chain with
+    :func:`gauss_markov_start_sigma`. (Until round 7 the pull was ``r = 2 / (tau sigma²)``, which gives
+    the newest bias ``sigma²`` but every earlier one ``sigma² / 2`` and correlation time ``tau / 2``: a
+    100-s mean of the bias 2.9x too certain, which made GPS + odometry over-confident; docs/RESULTS.md.)"""
     if step == "exact":
         a = float(np.exp(-dt / tau))
         noise = gtsam.noiseModel.Isotropic.Sigma(2, max(sigma * np.sqrt(1 - a * a), 1e-9))
@@ -382,7 +384,7 @@ def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: f
     return rw, pull
 
 
-def gauss_markov_start_sigma(sigma: float, step: str = "builtin") -> float:
+def gauss_markov_start_sigma(sigma: float, step: str = "exact") -> float:
     """Prior std of a chain's first bias: ``sigma`` for the exact step; ``sqrt(2) sigma`` for the built-in one,
     whose interior pull adds the rest, so that the first bias too has the variance ``sigma²``."""
     return float(sigma) * (np.sqrt(2.0) if step == "builtin" else 1.0)

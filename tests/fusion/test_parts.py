@@ -296,7 +296,10 @@ def test_error_states_keys_priors_and_steps_follow_the_config():
     assert kinds == ["state_prior"] * 4 and values.size() == 4 and graph.size() == 4
     st.place(1, gtsam.Pose2(20.0, 10.0, 0.0))          # same 100-m area: the offset walks
     _, kinds = st.steps(1, 0.1)
-    assert kinds.count("state") == 1 + 2 * 2 + 1 and "state_prior" not in kinds   # C walk, 2 GM steps (2 each), M walk
+    assert kinds.count("state") == 1 + 2 + 1 and "state_prior" not in kinds   # C walk, 2 exact GM steps, M walk
+    builtin = ErrorStates(_conf(states={"gps_receivers": ["a", "b"], "gps_bias_step": "builtin"}))
+    builtin.place(0, gtsam.Pose2(10.0, 10.0, 0.0))
+    assert builtin.steps(1, 0.1)[1].count("state") == 1 + 2 * 2      # a walk and a pull per receiver
     st.place(2, gtsam.Pose2(150.0, 10.0, 0.0))         # another area: a fresh prior on M
     _, kinds = st.steps(2, 0.1)
     assert kinds[-1] == "state_prior" and st.leaves_area(1)
