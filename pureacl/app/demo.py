@@ -414,10 +414,11 @@ def evaluate(drive_dir: Path, online: dict, journal: Path, svc_conf: dict) -> di
 
 
 def format_table(rows: list[dict]) -> str:
-    head = f"{'method':<24}{'poses':>7}{'ATE (m)':>10}{'lateral (m)':>13}{'longit. (m)':>13}{'yaw (deg)':>11}"
+    w = max([24] + [len(r["method"]) + 2 for r in rows])
+    head = f"{'method':<{w}}{'poses':>7}{'ATE (m)':>10}{'lateral (m)':>13}{'longit. (m)':>13}{'yaw (deg)':>11}"
     lines = [head, "-" * len(head)]
     for r in rows:
-        lines.append(f"{r['method']:<24}{r['poses']:>7d}{r['ate_m']:>10.2f}{r['lateral_m']:>13.2f}"
+        lines.append(f"{r['method']:<{w}}{r['poses']:>7d}{r['ate_m']:>10.2f}{r['lateral_m']:>13.2f}"
                      f"{r['longitudinal_m']:>13.2f}{r['yaw_deg']:>11.2f}")
     return "\n".join(lines)
 
