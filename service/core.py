@@ -235,8 +235,9 @@ class VehicleProcessor:
     def _on_camera_set(self, stamp: float, images: dict[str, np.ndarray]) -> list[Output]:
         self.clock.check("frame", stamp)
         self._anchor_gps(stamp)
-        T_init = self._prior(stamp) if self.n_sets % self.visual_every == 0 else None
-        visual = self._localize(images, T_init, stamp) if T_init is not None else None
+        prior = self._prior(stamp) if self.n_sets % self.visual_every == 0 else None
+        T_init = prior[0] if prior is not None else None
+        visual = self._localize(images, T_init, stamp, prior[1]) if prior is not None else None
         if T_init is None:
             self.last_localize_ms = 0.0
         key = self.engine.add_frame(stamp)
@@ -265,17 +266,17 @@ class VehicleProcessor:
         self._snapshot()
         return outs
 
-    def _prior(self, stamp: float) -> np.ndarray | None:
-        """PureACL's prior [3]: fusion's prediction, or before start-up the provisional pose when it is
-        certain enough (``startup_prior``); None: PureACL does not run for this set."""
+    def _prior(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """PureACL's prior (pose [3], map-axes covariance [3, 3]): fusion's prediction, or before start-up the
+        provisional pose when it is certain enough (``startup_prior``); None: PureACL does not run for this set."""
         pred = self.engine.predict(stamp)
         if pred is not None:
-            return pred[0]
+            return pred[0], pred[1]
         if self.startup_prior is None:
             return None
         pose, cov = self.provisional.pose(stamp)
         sd = np.sqrt(np.diag(cov))
-        return pose if sd[0] <= self.startup_prior[0] and sd[2] <= self.startup_prior[1] else None
+        return (pose, cov) if sd[0] <= self.startup_prior[0] and sd[2] <= self.startup_prior[1] else None
 
     def _anchor_gps(self, stamp: float) -> None:
         """Give every waiting GPS fix a frame to attach to: a fix whose nearest frame (the newest one or
@@ -291,13 +292,14 @@ class VehicleProcessor:
             self.n_frames += 1
             self.counters["gps_anchor_frames"] += 1
 
-    def _localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float):
+    def _localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float,
+                  prior_cov: np.ndarray | None = None):
         """PureACL at the predicted pose, or None when it fails for this frame (off the map, a localizer
         error, a non-finite result): the error is queued for :meth:`pop_errors` and the frame is still fused
         (odometry + GPS)."""
         t0 = time.perf_counter()
         try:
-            res = self.localizer.localize(images, T_init, stamp)
+            res = self.localizer.localize(images, T_init, stamp, prior_cov=prior_cov)
             if not (np.isfinite(res.pose).all() and np.isfinite(res.cov_map).all()):
                 raise FrameError(ErrorCode.NONFINITE, f"PureACL returned a non-finite pose "
                                                       f"{np.asarray(res.pose).tolist()} or covariance; the result is "

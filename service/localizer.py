@@ -23,8 +23,10 @@ VisualEstimate = FrameFix
 
 
 class Localizer(Protocol):
-    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float) -> VisualEstimate:
-        """images: name -> uint8 [H, W, 3] RGB; T_init [3] prior (x, y, yaw) in map ENU."""
+    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float,
+                 prior_cov: np.ndarray | None = None) -> VisualEstimate:
+        """images: name -> uint8 [H, W, 3] RGB; T_init [3] prior (x, y, yaw) in map ENU; prior_cov [3, 3] its
+        map-axes covariance where known (fusion's prediction)."""
 
 
 class ModelLocalizer:
@@ -34,9 +36,10 @@ class ModelLocalizer:
     def __init__(self, frame: FrameLocalizer):
         self.frame = frame
 
-    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float) -> VisualEstimate:
+    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float,
+                 prior_cov: np.ndarray | None = None) -> VisualEstimate:
         try:
-            return self.frame.localize(images, T_init)
+            return self.frame.localize(images, T_init, prior_cov=prior_cov)
         except (MapCoverageError, OSError) as err:  # no tiles under the patch, or unreadable ones
             e, n = float(T_init[0]), float(T_init[1])
             raise FrameError(ErrorCode.MAP_COVERAGE,

@@ -76,7 +76,8 @@ class OracleLocalizer:
         self.sigma_xy, self.sigma_yaw, self.delay_s, self.seed = sigma_xy, sigma_yaw, delay_s, seed
         self.calls = 0
 
-    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float) -> VisualEstimate:
+    def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float,
+                 prior_cov: np.ndarray | None = None) -> VisualEstimate:
         if self.delay_s > 0:
             time.sleep(self.delay_s)  # stands in for model inference time
         self.calls += 1

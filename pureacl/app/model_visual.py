@@ -100,7 +100,7 @@ def closed_loop_localizer(drive: Drive, conf: dict | None = None):
         if offset is not None:
             init[:2] += offset[0]
         try:
-            return _fix(k, frame.localize(images(k), init))
+            return _fix(k, frame.localize(images(k), init, prior_cov=pred[1]))
         except MapCoverageError:  # the patch leaves the satellite map: no fix, as in the service
             log.warning("PureACL skipped frame %d: its satellite patch leaves the map", k)
             return None

@@ -58,7 +58,7 @@ def diagnostics_of(pred: dict[str, Any], B: int, N: int) -> dict[str, Any]:
 @torch.inference_mode()
 def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: Pose3, sat_image: torch.Tensor,
              sat_camera: OrthoCamera, T_init: Pose2, diagnostics: bool = False,
-             sat_levels: list | None = None) -> LocalizationResult:
+             sat_levels: list | None = None, tracking: bool = False) -> LocalizationResult:
     """Localize ground views against a satellite patch (inference mode, early stopping).
 
     Args:
@@ -67,6 +67,8 @@ def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: 
             sat_camera: OrthoCamera [B] (or []); T_init: Pose2 [B] (or []).
         sat_levels: the patch's :meth:`PureACL.satellite_levels`, computed once for an earlier prior and
             reused (only with a prior-free satellite branch, :attr:`PureACL.prior_free_satellite`).
+        tracking: the priors are tracking priors: use the tracking uncertainty model where the checkpoint has
+            one (``uncertainty_tracking``; see :meth:`PureACL.tracking_applies`).
     Returns:
         :class:`LocalizationResult` with a leading batch dimension B (1 for one sample).
     """
@@ -81,6 +83,8 @@ def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: 
                  "sat_camera": sat_camera, "T_init": T_init}
         if sat_levels is not None:
             batch["sat_levels"] = sat_levels
+        if tracking:
+            batch["tracking"] = True
         pred = model(batch)
     finally:
         model.train(was_training)

@@ -148,6 +148,20 @@ class UncertaintyConf:
 
 
 @dataclass
+class TrackingUncertaintyConf(UncertaintyConf):
+    """A second uncertainty model, fitted for priors as close as tracking gives them (``pureacl eval --study
+    calibrate --as tracking`` with offsets within ``prior_ranges``: lateral m, longitudinal m, yaw deg, half
+    widths of the uniform prior noise). The ±5 m / ±15° model spends most of its width on the wrong basins that
+    far priors fall into; near the truth they are rare, so there it is several times too wide (docs/RESULTS.md
+    "Round 8: an uncertainty model for tracking"). Used where the caller passes a prior covariance within
+    half of those ranges (:meth:`pureacl.model.PureACL.tracking_applies`), if ``enabled``."""
+
+    enabled: bool = False
+    cov_scale: float = 1.0
+    prior_ranges: list[float] = list_field(1.0, 1.0, 2.0)
+
+
+@dataclass
 class InputConf:
     """The input the model was trained at, recorded by the first training forward pass: image_size [W, H] of
     every ground camera (other sizes are resized to it, K scaled with them), sat_size (px) and sat_mpp
@@ -169,6 +183,7 @@ class ModelConf:
     loss: LossConf = field(default_factory=LossConf)
     cov_scale: float = 1.0   # calibration factor of the LM covariance, fitted on held-out data
     uncertainty: UncertaintyConf = field(default_factory=UncertaintyConf)
+    uncertainty_tracking: TrackingUncertaintyConf = field(default_factory=TrackingUncertaintyConf)
     input: InputConf = field(default_factory=InputConf)
 
 

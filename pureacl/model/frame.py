@@ -193,8 +193,13 @@ class FrameLocalizer:
         return torch.cat([resize_images(t[None], size) for t in out]), self.cameras.resize(*size)
 
     @torch.inference_mode()
-    def localize(self, images: Mapping[str, np.ndarray], T_init: np.ndarray, diagnostics: bool = False) -> FrameFix:
+    def localize(self, images: Mapping[str, np.ndarray], T_init: np.ndarray, diagnostics: bool = False,
+                 prior_cov: np.ndarray | None = None) -> FrameFix:
         """Localize one camera set from the prior ``T_init`` [3] (x, y, yaw) in map ENU.
+
+        ``prior_cov`` [3, 3] (map axes), where the prior comes with one (fusion's prediction): a prior certain
+        enough gets the checkpoint's tracking uncertainty model, where it has one
+        (:meth:`pureacl.model.PureACL.tracking_applies`; ``quality["tracking_uncertainty"]`` says which).
 
         Raises:
             pureacl.data.tiles.MapCoverageError: the satellite map does not cover the patch.
@@ -204,7 +209,7 @@ class FrameLocalizer:
         T0 = Pose2(torch.as_tensor(T_init, dtype=torch.float32).to(self.device))
         sat_t, sat_cam, levels = self._satellite(float(T_init[0]), float(T_init[1]), T0)
         res = localize(self.model, ims, cams, self.T_cam2body, sat_t, sat_cam, T0, diagnostics=diagnostics,
-                       sat_levels=levels)
+                       sat_levels=levels, tracking=self.model.tracking_applies(prior_cov))
         pose = res.pose.data[0].detach().double().cpu().numpy()
         cov = res.cov_map[0].detach().double().cpu().numpy()
         q = {k: float(v[0]) for k, v in res.quality.items() if v[0].numel() == 1}

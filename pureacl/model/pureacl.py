@@ -12,6 +12,7 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -224,7 +225,7 @@ class PureACL(nn.Module):
                    "init_shift_m": (T[:, :2] - T_init.data[:, :2]).norm(dim=-1)}   # how far the LM moved
         if basin is not None:                                # how far the LM left the best basin's grid pose
             quality["basin_shift_m"] = (T[:, :2] - basin.T_best[:, :2]).norm(dim=-1)
-        cov_map = self.calibrated(cov_lm, basin, quality)
+        cov_map = self.calibrated(cov_lm, basin, quality, bool(batch.get("tracking", False)))
         return {
             "T_init": T_init, "T_levels": T_levels, "pose": pose,
             "cov_map": cov_map, "cov_body": cov_map_to_body(cov_map, pose.yaw), "basin": basin,
@@ -240,12 +241,31 @@ class PureACL(nn.Module):
                             math.radians(b["yaw_step_deg"]), b["sep_m"], math.radians(b["sep_deg"]),
                             b["temperature"], b["max_points"])
 
-    def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor]
-                   ) -> torch.Tensor:
-        """``cov_map [B, 3, 3]`` of the uncertainty model (``conf.uncertainty``); adds the quality
-        features of :data:`INLIER_FEATURES` and, where an inlier model is fitted, ``inlier_prob``."""
-        u = self.conf["uncertainty"]
-        cov = cov_lm * self.cov_scale
+    def tracking_applies(self, prior_cov: np.ndarray | torch.Tensor | None) -> bool:
+        """Whether the tracking uncertainty model (``conf.uncertainty_tracking``) applies to a prior with map-axes
+        covariance ``prior_cov`` [3, 3] (x, y, yaw): it is enabled, and the prior's largest position std and its
+        yaw std are within half of the ranges it was fitted for."""
+        t = self.conf["uncertainty_tracking"]
+        if not t["enabled"] or prior_cov is None:
+            return False
+        P = np.asarray(prior_cov, dtype=np.float64).reshape(3, 3)
+        if not np.isfinite(P).all():
+            return False
+        sd_xy = math.sqrt(max(float(np.linalg.eigvalsh(0.5 * (P[:2, :2] + P[:2, :2].T)).max()), 0.0))
+        sd_yaw = math.sqrt(max(float(P[2, 2]), 0.0))
+        lat, lon, yaw_deg = t["prior_ranges"]
+        return sd_xy <= 0.5 * min(lat, lon) and sd_yaw <= 0.5 * math.radians(yaw_deg)
+
+    def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor],
+                   tracking: bool = False) -> torch.Tensor:
+        """``cov_map [B, 3, 3]`` of the uncertainty model (``conf.uncertainty``, or with ``tracking`` and an enabled
+        ``conf.uncertainty_tracking`` that one); adds the quality features of :data:`INLIER_FEATURES`, where an
+        inlier model is fitted ``inlier_prob``, and ``tracking_uncertainty`` (1: the tracking model was used)."""
+        tracking = bool(tracking and self.conf["uncertainty_tracking"]["enabled"])
+        u = self.conf["uncertainty_tracking"] if tracking else self.conf["uncertainty"]
+        scale = float(u["cov_scale"]) if tracking else self.cov_scale
+        quality["tracking_uncertainty"] = torch.full((cov_lm.shape[0],), float(tracking), device=cov_lm.device)
+        cov = cov_lm * scale
         quality["lm_sigma_m"] = cov_lm[:, 0, 0].add(cov_lm[:, 1, 1]).clamp(min=0).sqrt()
         quality["lm_cov"] = cov  # [B, 3, 3] cov_scale * Sigma_LM, for the calibration
         if basin is None:

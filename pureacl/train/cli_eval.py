@@ -53,6 +53,10 @@ def configure(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-split", default="val", help="calibration: split(s) the uncertainty is fitted on, "
                                                            "joined by + (e.g. val+test1)")
     parser.add_argument("--save-calibrated", default=None, help="calibration: write the calibrated checkpoint")
+    parser.add_argument("--as", dest="target", default="wide", choices=("wide", "tracking"),
+                        help="calibration: fit the main uncertainty model (wide: the splits' offsets, ±5 m / ±15°) "
+                             "or the tracking one (uncertainty_tracking: run with data.offset_ranges set to "
+                             "tracking-sized priors)")
     parser.add_argument("--plot", default=None, help="PNG of the convergence / calibration / confidence study")
     parser.add_argument("--max-frames", type=int, default=None, help="evaluate this many frames (spread evenly)")
     parser.add_argument("overrides", nargs="*", help="key=value eval-config overrides, e.g. batch_size=8")
@@ -92,9 +96,10 @@ def run(args: argparse.Namespace) -> int:
         elif args.study == "calibrate":
             val = ConcatDataset([eval_dataset(args.dataset, args.layout, split, extra, conf, max_frames=args.max_frames)
                                  for split in args.val_split.split("+")])
-            out = calibrate(model, val, ds, conf, args.plot)
+            out = calibrate(model, val, ds, conf, args.plot, target=args.target)
             if args.save_calibrated:
-                save_checkpoint(args.save_calibrated, model, extra={**extra, "calibration": to_jsonable(out)})
+                key = "calibration" if args.target == "wide" else "calibration_tracking"
+                save_checkpoint(args.save_calibrated, model, extra={**extra, key: to_jsonable(out)})
         else:
             out = {"figures": [str(p) for p in confidence_figure(model, ds, conf["figure"]["frames"],
                                                                    args.plot or "confidence.png")]}

@@ -1,6 +1,7 @@
 """Ship trained weights: a slim checkpoint in ``pureacl/weights/`` plus a JSON sidecar.
 
     python -m pureacl.train.ship CHECKPOINT --rig front [--name FILE.pt] [--command "pureacl train ..."] [--note TEXT]
+    python -m pureacl.train.ship CALIBRATED --rig front --add-tracking [--command "pureacl eval ... --as tracking"]
 
 The shipped file keeps the model config, weights (with the fitted ``cov_scale``) and the
 training/calibration record, and drops the optimizer and RNG state. The sidecar records the
@@ -59,9 +60,37 @@ def ship(checkpoint: str | Path, rig: str, out_dir: str | Path = WEIGHTS_DIR, re
     side = {"rig": rig, "source_checkpoint": str(checkpoint), "model_conf": ckpt["conf"],
             "train_conf": extra.get("train_conf"), "steps": extra.get("step"),
             "train_wall_s": extra.get("elapsed_s"), "cov_scale": float(ckpt["state_dict"]["cov_scale"]),
-            "calibration": extra.get("calibration"), "hardware": hardware(),
+            "calibration": extra.get("calibration"), "calibration_tracking": extra.get("calibration_tracking"),
+            "hardware": hardware(),
             "git": git_state(Path(__file__).resolve().parents[2]), **(record or {})}
     out.with_suffix(".json").write_text(json.dumps(side, indent=1, default=str))
+    return out
+
+
+def add_tracking(calibrated: str | Path, rig: str, out_dir: str | Path = WEIGHTS_DIR, command: str | None = None
+                 ) -> Path:
+    """Copy the tracking uncertainty model (``conf.uncertainty_tracking``, ``extra.calibration_tracking``) of a
+    checkpoint calibrated with ``pureacl eval --study calibrate --as tracking`` into the shipped weights of
+    ``rig``, whose network must be the same (equal state dicts); the rest of the shipped file and its sidecar
+    stay as they are. Returns the .pt path."""
+    out = Path(out_dir) / RIGS[rig]
+    src, dst = read_checkpoint(calibrated), torch.load(out, map_location="cpu", weights_only=False)
+    track = (src.get("conf") or {}).get("uncertainty_tracking")
+    if not track or not track.get("enabled"):
+        raise ValueError(f"{calibrated} has no enabled uncertainty_tracking (calibrate it with --as tracking)")
+    a, b = src["state_dict"], dst["state_dict"]
+    if a.keys() != b.keys() or any(not torch.equal(a[k], b[k]) for k in a):
+        raise ValueError(f"{calibrated} is not the network shipped as {out}")
+    dst["conf"]["uncertainty_tracking"] = track
+    dst["extra"]["calibration_tracking"] = (src.get("extra") or {}).get("calibration_tracking")
+    torch.save(dst, out)
+    side_path = out.with_suffix(".json")
+    side = json.loads(side_path.read_text()) if side_path.exists() else {"rig": rig}
+    side["model_conf"] = dst["conf"]
+    side["calibration_tracking"] = dst["extra"]["calibration_tracking"]
+    if command:
+        side["commands"] = [*side.get("commands", []), command]
+    side_path.write_text(json.dumps(side, indent=1, default=str))
     return out
 
 
@@ -74,7 +103,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", default=None, help="dataset description")
     p.add_argument("--note", default=None)
     p.add_argument("--name", default=None, help="file name (default pureacl_<rig>.pt, the rig's default weights)")
+    p.add_argument("--add-tracking", action="store_true",
+                   help="CHECKPOINT was calibrated with --as tracking: copy only its tracking uncertainty model into "
+                        "the rig's shipped weights")
     a = p.parse_args(argv)
+    if a.add_tracking:
+        path = add_tracking(a.checkpoint, a.rig, a.out_dir, "; ".join(a.command) or None)
+        print(f"added the tracking uncertainty model of {a.checkpoint} to {path}")
+        return 0
     path = ship(a.checkpoint, a.rig, a.out_dir, {"commands": a.command, "data": a.data, "note": a.note}, a.name)
     print(f"shipped {path} ({path.stat().st_size / 1e6:.2f} MB)")
     return 0

@@ -7,6 +7,7 @@ Each study is an importable function of a model (or checkpoint) and a dataset de
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -17,7 +18,7 @@ from matplotlib.figure import Figure
 from PIL import Image
 
 from ..config import merge_strict, structured
-from ..data.sample import collate
+from ..data.sample import DEFAULT_RANGES, OffsetRanges, collate
 from ..model import PureACL, localize, plot_confidence, read_checkpoint
 from ..model.api import RIGS, model_from_checkpoint, training_data
 from ..model.pureacl import INLIER_FEATURE_FNS, INLIER_FEATURES, inlier_features
@@ -229,8 +230,8 @@ def plot_convergence(study: Mapping[str, Any], path: str | Path) -> Figure:
 # covariance calibration
 
 
-def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: str | Path | None = None
-              ) -> dict[str, Any]:
+def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: str | Path | None = None,
+              target: str = "wide") -> dict[str, Any]:
     """Fit the uncertainty on ``val_ds``, report it on ``test_ds`` (the one calibration step).
 
     Without the basin search: the covariance scale only (:func:`fit_scale`). With it
@@ -240,7 +241,15 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
     :func:`fit_covariance_hetero`), or one scale with the basin and outlier weights (``mix``,
     :func:`fit_covariance_mix`). The model is updated in place (``cov_scale`` and
     ``conf.uncertainty``); the caller decides whether to save it.
+
+    ``target="tracking"``: the same fit, for priors as close as tracking gives them (the splits' offsets, e.g.
+    ``data.offset_ranges={lateral: 1.0, longitudinal: 1.0, yaw_deg: 2.0}``), stored as
+    ``conf.uncertainty_tracking`` (enabled, with its ``cov_scale`` and those ``prior_ranges``) and reported on
+    ``test_ds`` with it; ``cov_scale`` and ``conf.uncertainty`` are left as they were.
     """
+    if target not in ("wide", "tracking"):
+        raise ValueError(f"calibration target {target!r}: wide or tracking")
+    saved = float(model.cov_scale), copy.deepcopy(dict(model.conf["uncertainty"]))
     current = float(model.cov_scale)
     seed_everything(int(conf["seed"]))
     val = run_model(model, val_ds, int(conf["batch_size"]), conf["progress"], "calibration (val)")
@@ -294,6 +303,17 @@ def calibrate(model: PureACL, val_ds, test_ds, conf: Mapping[str, Any], path: st
         p = np.asarray(test.quality["inlier_prob"], np.float64)
         out["test"]["auroc_error_gt_1m"] = auroc(1 - p, err_m > INLIER_RADIUS_M)
         out["test"]["frames_error_gt_1m"] = int((err_m > INLIER_RADIUS_M).sum())
+    if target == "tracking":
+        ranges = OffsetRanges.from_conf({"lateral": DEFAULT_RANGES.lateral, "longitudinal": DEFAULT_RANGES.longitudinal,
+                                          "yaw_deg": DEFAULT_RANGES.yaw_deg,
+                                          **dict(conf["data"].get("offset_ranges") or {})})
+        model.conf["uncertainty_tracking"] = {**dict(model.conf["uncertainty"]), "enabled": True,
+                                              "cov_scale": float(model.cov_scale),
+                                              "prior_ranges": [ranges.lateral, ranges.longitudinal, ranges.yaw_deg]}
+        model.cov_scale.fill_(saved[0])
+        model.conf["uncertainty"] = saved[1]
+        out["target"] = "tracking"
+        out["tracking"] = to_jsonable(model.conf["uncertainty_tracking"])
     if conf["calibration_dump"]:
         _dump_features(conf["calibration_dump"], {"val": (val, e_val), "test": (test, e_test)})
     if path is not None:

@@ -334,3 +334,20 @@ def test_ground_embedding_is_reused_only_for_the_same_calibration(build):
         assert len(model._ground_emb_cache) <= 4
     with torch.enable_grad():  # training: computed every time, never a kept tensor
         assert model._ground_embedding(cams, Tc, 128, 192) is not a
+
+
+def test_tracking_uncertainty_model_scales_the_covariance_only_when_asked():
+    import numpy as np
+
+    m = PureACL({"uncertainty_tracking": {"enabled": True, "cov_scale": 0.25}}).eval()
+    m.cov_scale.fill_(2.0)
+    cov_lm = torch.eye(3)[None].repeat(2, 1, 1)       # no basin search: the LM covariance times the scale
+    q_wide, q_track = {}, {}
+    wide = m.calibrated(cov_lm, None, q_wide)
+    track = m.calibrated(cov_lm, None, q_track, tracking=True)
+    assert torch.allclose(wide, 2.0 * cov_lm) and torch.allclose(track, 0.25 * cov_lm)
+    assert q_wide["tracking_uncertainty"].tolist() == [0.0, 0.0]
+    assert q_track["tracking_uncertainty"].tolist() == [1.0, 1.0]
+    off = PureACL().eval()          # no tracking model: asking for it changes nothing
+    assert torch.allclose(off.calibrated(cov_lm, None, {}, tracking=True), off.cov_scale * cov_lm)
+    assert not off.tracking_applies(np.eye(3) * 1e-4) and m.tracking_applies(np.eye(3) * 1e-4)

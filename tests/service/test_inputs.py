@@ -205,7 +205,7 @@ def test_gps_attaches_when_the_camera_frames_around_it_were_dropped(drive1):
 def test_nonfinite_pureacl_result_is_rejected_and_the_set_still_fused(endpoint, client, drive1, make_conf,
                                                                       running, errors):
     class NaNSometimes(OracleLocalizer):
-        def localize(self, images, T_init, stamp):
+        def localize(self, images, T_init, stamp, prior_cov=None):
             est = super().localize(images, T_init, stamp)
             if self.calls % 3 == 0:
                 est.cov_map = est.cov_map * np.nan

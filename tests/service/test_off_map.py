@@ -27,7 +27,7 @@ RADIUS_M = 15.0     # the "tiles" cover this disc around the start
 class OffMapAfter(OracleLocalizer):
     """Oracle inside a disc around the start of the drive, ``map_coverage`` outside (as PatchCache raises)."""
 
-    def localize(self, images, T_init, stamp):
+    def localize(self, images, T_init, stamp, prior_cov=None):
         if np.linalg.norm(np.asarray(T_init[:2]) - self.poses[0, :2]) > RADIUS_M:
             raise P.BadInput("map_coverage", f"satellite map does not cover ENU ({T_init[0]:.1f}, {T_init[1]:.1f})")
         return super().localize(images, T_init, stamp)
@@ -38,7 +38,7 @@ class RaisesAfter(OracleLocalizer):
 
     after = 20
 
-    def localize(self, images, T_init, stamp):
+    def localize(self, images, T_init, stamp, prior_cov=None):
         if self.calls >= self.after:
             raise RuntimeError("simulated PureACL failure")
         return super().localize(images, T_init, stamp)
@@ -94,3 +94,31 @@ def test_localizer_exception_still_fuses_the_frame(drive1):
     assert max(err) < 6.0
     st = proc.engine.stats()
     assert st["frames"] == len(frames) and st.get("gps_no_frame", 0) == 0 and st["gps_accepted"] > 0
+
+
+def test_the_localizer_gets_fusions_prediction_and_its_covariance(drive1):
+    """PureACL's prior comes with fusion's predicted covariance, which picks its uncertainty model."""
+    from fusion.engine import FusionEngine
+
+    class Records(OracleLocalizer):
+        seen: list = []
+
+        def localize(self, images, T_init, stamp, prior_cov=None):
+            self.seen.append((stamp, np.array(T_init, float), None if prior_cov is None else np.array(prior_cov)))
+            return super().localize(images, T_init, stamp)
+
+    conf = load_service_config(update={"vehicles": {"car1": {"calibration": str(drive1 / "meta.json")}}})
+    setup = load_vehicle_setup(conf["vehicles"]["car1"], conf)
+    loc = Records(setup.drive_dir)
+    proc = VehicleProcessor("car1", FusionEngine(conf["fusion"], setup.origin), loc, setup.origin, Journal(":memory:"))
+    checked = 0
+    for ev in events(drive1):
+        if not feed_sensor(proc, ev):
+            before = proc.engine.predict(ev.stamp)
+            proc.on_camera_set(ev.stamp, {"front": np.zeros((48, 64, 3), np.uint8)})
+            if before is not None and loc.seen and loc.seen[-1][0] == ev.stamp:
+                assert np.allclose(loc.seen[-1][1], before[0]) and np.allclose(loc.seen[-1][2], before[1])
+                checked += 1
+    assert checked > 20
+    covs = [c for _, _, c in loc.seen if c is not None]
+    assert len(covs) > 20 and all(c.shape == (3, 3) and np.all(np.linalg.eigvalsh(c) > 0) for c in covs)

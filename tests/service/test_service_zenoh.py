@@ -126,7 +126,7 @@ def test_stamps_backwards_future_and_unknown_vehicle(endpoint, client, drive1, m
 
 def test_map_coverage_error_is_clear(endpoint, client, drive1, make_conf, running, errors):
     class OffMap(OracleLocalizer):
-        def localize(self, images, T_init, stamp):
+        def localize(self, images, T_init, stamp, prior_cov=None):
             raise P.BadInput("map_coverage", f"satellite map does not cover ENU ({T_init[0]:.1f}, {T_init[1]:.1f})")
 
     running(make_conf(endpoint, drive1), localizer_factory=lambda n, s, c: OffMap(s.drive_dir))

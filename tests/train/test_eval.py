@@ -104,3 +104,28 @@ def test_calibration_with_the_basin_search_fits_the_uncertainty_model(tiny, tmp_
     assert res["form"] == "hetero" and len(u["scale_coef"]) == 6
     assert u["scale_coef"] == pytest.approx(res["scale_model"]["scale_coef"])
     assert res["fitted_factor"] == 1.0 and set(res["hetero_table"]) >= {"0.0", "1.0"}
+
+
+def test_tracking_calibration_is_stored_beside_the_wide_one_and_used_for_tracking_priors(tiny, tmp_path):
+    root, ckpt = tiny
+    out = tmp_path / "cal_track.pt"
+    basin = ["model.optimizer.basin.enabled=true", "model.optimizer.basin.xy_step_m=2.0",
+             "model.optimizer.basin.yaw_step_deg=7.5"]
+    res = _eval(root, ckpt, tmp_path / "cal_t.json", "--study", "calibrate", "--val-split", "val", "--as", "tracking",
+                "--save-calibrated", str(out), "data.offset_ranges={lateral: 1.0, longitudinal: 1.0, yaw_deg: 2.0}",
+                *basin)
+    before, model = load_model(ckpt), load_model(out)
+    t = model.conf["uncertainty_tracking"]
+    # the wide model is untouched; the tracking one carries its own scale and the ranges it was fitted for
+    assert float(model.cov_scale) == pytest.approx(float(before.cov_scale))
+    assert model.conf["uncertainty"]["basin_weight"] == before.conf["uncertainty"]["basin_weight"]
+    assert res["target"] == "tracking" and t["enabled"] is True and t["prior_ranges"] == [1.0, 1.0, 2.0]
+    assert t["cov_scale"] == pytest.approx(res["cov_scale"]) and t["basin_weight"] == pytest.approx(res["basin_weight"])
+    assert len(t["inlier_coef"]) == 6
+    from pureacl.train.studies import load_for_eval  # the calibrated file's own sidecar record
+    assert "calibration_tracking" in load_for_eval(out, {})[1]
+    # which model applies: tracking-sized priors only
+    assert model.tracking_applies(torch.diag(torch.tensor([0.2, 0.2, 1e-4])).numpy())
+    assert not model.tracking_applies(torch.diag(torch.tensor([1.0, 0.2, 1e-4])).numpy())   # 1 m std: too wide
+    assert not model.tracking_applies(torch.diag(torch.tensor([0.2, 0.2, 0.01])).numpy())   # 5.7 deg std
+    assert not model.tracking_applies(None) and not before.tracking_applies(torch.eye(3).numpy() * 1e-4)
