@@ -356,6 +356,21 @@ class FusionEngine:
                               "cov": self.backend.marginal_key(mk).tolist(), "frame": k}
         return out
 
+    def predict_in_map(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`predict` in the satellite map's frame, where PureACL's prior belongs: the map offset's estimate
+        (if the state exists) added to the position. The covariance is the prediction's: the offset's own
+        uncertainty is left out, because PureACL's calibrated covariance already covers the maps' typical
+        misregistration (it is fitted against the world pose on maps shifted as the simulator shifts them).
+        The service and ``pureacl drift --visual model`` start PureACL from it."""
+        pred = self.predict(stamp)
+        if pred is None:
+            return None
+        pose, cov = np.array(pred[0], float), np.array(pred[1], float)
+        off = self.map_offset()
+        if off is not None:
+            pose[:2] += off[0]
+        return pose, cov
+
     def map_offset(self, key: int | None = None) -> tuple[np.ndarray, np.ndarray] | None:
         """(offset [2], cov [2, 2]) at frame ``key`` (default the newest; None without the state): add it to a
         world position to get the position in the satellite map (e.g. where to cut the next patch)."""

@@ -267,9 +267,10 @@ class VehicleProcessor:
         return outs
 
     def _prior(self, stamp: float) -> tuple[np.ndarray, np.ndarray] | None:
-        """PureACL's prior (pose [3], map-axes covariance [3, 3]): fusion's prediction, or before start-up the
-        provisional pose when it is certain enough (``startup_prior``); None: PureACL does not run for this set."""
-        pred = self.engine.predict(stamp)
+        """PureACL's prior (pose [3], map-axes covariance [3, 3]): fusion's prediction in the map's frame (its map
+        offset added, :meth:`fusion.engine.FusionEngine.predict_in_map`), or before start-up the provisional pose
+        when it is certain enough (``startup_prior``); None: PureACL does not run for this set."""
+        pred = self.engine.predict_in_map(stamp)
         if pred is not None:
             return pred[0], pred[1]
         if self.startup_prior is None:

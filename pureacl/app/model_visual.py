@@ -92,15 +92,12 @@ def closed_loop_localizer(drive: Drive, conf: dict | None = None):
 
     def localize(engine, k: int, stamp: float) -> dict | None:
         bar.update(1)
-        pred = engine.predict(stamp) if k % conf["every"] == 0 else None
+        # fusion's prediction where the map has the vehicle (map offset added), as the service starts PureACL
+        pred = engine.predict_in_map(stamp) if k % conf["every"] == 0 else None
         if pred is None or k not in images.frames:
             return None
-        init = pred[0].copy()
-        offset = engine.map_offset()      # with the map-offset state: start where the map has the vehicle
-        if offset is not None:
-            init[:2] += offset[0]
         try:
-            return _fix(k, frame.localize(images(k), init, prior_cov=pred[1]))
+            return _fix(k, frame.localize(images(k), pred[0], prior_cov=pred[1]))
         except MapCoverageError:  # the patch leaves the satellite map: no fix, as in the service
             log.warning("PureACL skipped frame %d: its satellite patch leaves the map", k)
             return None

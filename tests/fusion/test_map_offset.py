@@ -66,6 +66,19 @@ def test_engine_estimates_a_known_map_offset_and_removes_it(drive):
     assert ate_on[0] < 0.6 * ate_off[0] and ate_on[1] < 0.6 * ate_off[1]
 
 
+def test_prediction_in_the_map_frame_adds_the_offset_and_its_uncertainty(drive):
+    shift = np.array([1.0, -0.8])
+    on = _run(drive, shift, {"map_offset": {"enabled": True}})
+    t = float(on.stamps[-1]) + 0.05
+    (pose, cov), (pose_map, cov_map) = on.predict(t), on.predict_in_map(t)
+    m, P = on.map_offset()
+    assert np.allclose(pose_map[:2], pose[:2] + m) and pose_map[2] == pytest.approx(pose[2])
+    assert np.allclose(cov_map, cov)     # the fixes' calibration already covers the misregistration
+    assert P.shape == (2, 2)
+    plain = _run(drive, shift, {})                  # without the state, the map frame is the world's
+    assert all(np.allclose(a, b) for a, b in zip(plain.predict(t), plain.predict_in_map(t)))
+
+
 def test_map_areas_take_their_own_prior_and_report_per_area(drive):
     eng = _run(drive, [0.5, 0.5], {"mode": "fixed_lag", "map_offset": {
         "enabled": True, "area_m": 100.0, "prior": [{"area": "0_0", "offset": [0.5, 0.5], "sigma": [0.01, 0.01]}]}})

@@ -89,6 +89,9 @@ class _Predicting:
     def map_offset(self):
         return None          # no map-offset state
 
+    def predict_in_map(self, stamp):
+        return self.predict(stamp)      # no map-offset state: the map's frame is the world's
+
 
 def test_closed_loop_cuts_the_patch_at_the_engine_prediction(drive, monkeypatch, shipped_front):
     from pureacl.app.model_visual import closed_loop_localizer
