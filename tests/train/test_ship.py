@@ -20,3 +20,31 @@ def test_ship_slim_checkpoint_and_sidecar(tmp_path):
     assert side["cov_scale"] == 2.5 and side["steps"] == 7 and side["commands"] == ["pureacl train --config train_cpu"]
     assert {"hardware", "git", "train_conf", "model_conf"} <= set(side)
     assert float(load_model(out).cov_scale) == 2.5
+
+
+def test_add_tracking_copies_only_the_tracking_model_into_shipped_weights(tmp_path):
+    import pytest
+
+    from pureacl.train.ship import add_tracking
+
+    tiny = {"backbone": {"encoder_channels": [8, 8, 8, 8], "feature_dims": [8, 8, 8]}}
+    torch.manual_seed(0)
+    model = PureACL(tiny)
+    model.cov_scale.fill_(2.5)
+    out = ship(save_checkpoint(tmp_path / "c.pt", model), "front", tmp_path / "w",
+               {"commands": ["train"], "licence": {"weights": "CC BY-SA 4.0"}})
+    model.conf["uncertainty_tracking"] = {**dict(model.conf["uncertainty_tracking"]), "enabled": True,
+                                          "cov_scale": 0.5, "prior_ranges": [1.0, 1.0, 2.0]}
+    cal = save_checkpoint(tmp_path / "cal.pt", model, extra={"calibration_tracking": {"test": {"mean_nees": 3.0}}})
+    assert add_tracking(cal, "front", tmp_path / "w", "calibrate --as tracking") == out
+    shipped = load_model(out)
+    assert float(shipped.cov_scale) == 2.5 and shipped.conf["uncertainty_tracking"]["cov_scale"] == 0.5
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["commands"] == ["train", "calibrate --as tracking"] and side["licence"] == {"weights": "CC BY-SA 4.0"}
+    assert side["calibration_tracking"] == {"test": {"mean_nees": 3.0}}
+    other = PureACL(tiny)                       # another network: refused
+    other.conf["uncertainty_tracking"] = model.conf["uncertainty_tracking"]
+    with pytest.raises(ValueError, match="not the network"):
+        add_tracking(save_checkpoint(tmp_path / "other.pt", other), "front", tmp_path / "w")
+    with pytest.raises(ValueError, match="no enabled uncertainty_tracking"):
+        add_tracking(tmp_path / "c.pt", "front", tmp_path / "w")
