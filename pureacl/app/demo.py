@@ -243,7 +243,9 @@ def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journ
         "prefix": PREFIX, "vehicles": {VEHICLE: {"calibration": str(drive / "meta.json")}},
         "localizer": {"kind": "model", "checkpoint": str(checkpoint), "threads": threads,
                       "sat_size": int(sc["sat_size"]), "every_n": int(sc["every_n"]),
-                      "sat_reuse_m": float(sc["sat_reuse_m"])},
+                      "sat_reuse_m": float(sc["sat_reuse_m"]),
+                      "startup_prior": None if sc["startup_prior"] is None else
+                      {"max_sigma_xy": float(sc["startup_prior"][0]), "max_sigma_yaw": float(sc["startup_prior"][1])}},
         "journal": {"path": str(journal)}, "sync": {"odom_wait_s": float(sc["odom_wait_s"])},
         "fusion": sc["fusion"] or {}})
 

@@ -56,6 +56,9 @@ class DemoServiceConf:
     # patch's satellite features for every prior within this many metres (service localizer.sat_reuse_m)
     sat_reuse_m: float = 0.0
     odom_wait_s: float = 0.25
+    # PureACL before fusion's start-up, from the provisional pose when its stds are within these
+    # [max_sigma_xy m, max_sigma_yaw rad] (service localizer.startup_prior); null: PureACL waits for start-up
+    startup_prior: list[float] | None = None
     # fusion.engine.default_conf overrides; a short drive: the whole graph
     fusion: dict[str, Any] = field(default_factory=lambda: {"mode": "full"})
 

@@ -19,6 +19,8 @@ service:
   every_n: 1                # PureACL on every processed frame
   sat_size: 256             # satellite patch px at 0.32 m/px (82 m)
   odom_wait_s: 0.25
+  startup_prior: [5.0, 0.26] # PureACL before start-up from the provisional pose when its stds are within the
+                            # model's trained range (5 m, 15 deg); its agreeing fixes can start fusion up
   fusion:                   # overrides of the service's fusion section (fusion.engine.default_conf keys)
     mode: full              # a 90-s drive: the whole graph in iSAM2 (fixed_lag is for hours-long drives)
     map_offset:             # the town map's misregistration as a state, with the simulator's own error model:

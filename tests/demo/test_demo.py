@@ -107,3 +107,15 @@ def test_demo_passes_fusion_overrides_through_and_rejects_misspellings():
     assert f["map_offset"] == {"enabled": True, "prior_sigma_m": 0.3}     # the shipped demo.yaml's
     with pytest.raises(ConfigError, match="service.threadz"):
         build_conf("demo", overrides=["service.threadz=1"])
+
+
+def test_demo_passes_its_startup_prior_to_the_service(tmp_path):
+    from pureacl.app.demo import service_conf
+
+    conf = build_conf("demo")
+    assert conf["service"]["startup_prior"] == [5.0, 0.26]      # the model's trained range: 5 m, 15 deg
+    sc = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")
+    assert sc["localizer"]["startup_prior"] == {"max_sigma_xy": 5.0, "max_sigma_yaw": 0.26}
+    conf["service"]["startup_prior"] = None
+    sc = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")
+    assert sc["localizer"]["startup_prior"] is None
