@@ -1,7 +1,7 @@
 """``make bench``: the quick benchmarks in one go, each in its own process, JSON under ``runs/bench/``.
 
 Run: ``.venv/bin/python -m benchmarks.run_all [--out runs/bench] [--only NAME ...] [--list]``. Sizes are cut
-down so that the whole set takes about 10-15 minutes on the 2-core CPU machine; every benchmark's own
+down so that the whole set takes about 3-4 minutes on the 2-core CPU machine; every benchmark's own
 docstring gives its full-size command, and docs/BENCHMARKS.md the recorded figures. A benchmark whose input
 data is missing (a generated world under ``data/`` or the KITTI sample under ``../shared``) is skipped, and
 says which command makes it. The exit status is 1 if any benchmark that ran failed.
