@@ -48,7 +48,7 @@ class Backend:
         holds a handle on that very object; otherwise it copies it. iSAM2 linearises at its internal
         ``theta_``, so without the handle every Python factor (GPS bias, odometry state, PureACL with map
         offset) copied every variable of the solver on every linearisation: a cost that grew with the graph
-        (5x on 1500 frames of a full-mode graph, docs/BENCHMARKS.md "Offline batch"). The handle is never
+        (5x on 1500 frames of a full-mode graph, docs/BENCHMARKS.md "Offline smoothing"). The handle is never
         read; it is dropped with the solver."""
         self._theta = None
         self.solver = solver

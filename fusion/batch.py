@@ -29,9 +29,9 @@ def batch_optimize(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max
     ``CustomFactor``s (GPS bias, odometry state, PureACL with map offset): pybind11 hands each callback a
     *copy* of any ``Values`` that Python does not own, so inside GTSAM's optimizer every custom factor's
     linearisation copied the whole trajectory's values, a cost quadratic in the drive's length (0.8 s per
-    iteration on the demo's 451 frames, about 20 min for a 2000-frame drive). Linearised from here, the
-    values are Python's and are passed by reference: the same steps, 10x faster on the demo
-    (docs/BENCHMARKS.md "Offline batch").
+    iteration on the demo's 451 frames; 78 s for the batch of a 2000-frame log). Linearised from here, the
+    values are Python's and are passed by reference: the same steps, 7-20x faster (docs/BENCHMARKS.md
+    "Offline smoothing", ``benchmarks/bench_smooth.py``).
     """
     values = gtsam.Values(initial)
     error = graph.error(values)

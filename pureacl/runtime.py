@@ -3,8 +3,8 @@
 glibc's ``malloc`` serves every block above its mmap threshold (128 KiB at first, raised dynamically up to
 32 MiB) with a fresh ``mmap`` and hands it back on ``free``. A frame's tensors are a few hundred KiB to a
 few MiB each, allocated and freed every frame, so many of them are mapped, zero-filled by the kernel and
-page-faulted anew each time: on one core that made a 4-camera frame's U-Net pass 26 ms at best and 35-49 ms
-at the median, against 26-28 ms with the blocks kept in the heap (docs/BENCHMARKS.md "Allocator"). This is
+page-faulted anew each time: on one core that put 20-25 % on the median of the 256-px satellite pass and of a
+4-camera pass (docs/BENCHMARKS.md "Round 8: the allocator", ``benchmarks/bench_malloc.py``). This is
 what the PyTorch performance guides suggest jemalloc or tcmalloc for; :func:`tune_malloc` gets the same
 effect from glibc itself. Freed memory up to ``trim_mb`` stays with the process instead of going back to
 the system.
