@@ -9,6 +9,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
+from . import factors as F
 from .adapter import frame_key
 
 __all__ = ["Backend", "make_isam2_params"]
@@ -20,7 +21,7 @@ def make_isam2_params(conf: dict, factorization: str | None = None) -> gtsam.ISA
     thr = gtsam.ISAM2ThresholdMap()
     t = np.broadcast_to(np.asarray(conf["relinearize_threshold"], float), (3,))   # poses: [x, y, yaw] or one number
     thr.insert(("x", np.array(t)))                  # the states enter (nearly) linearly: never relinearised
-    for ch in "cbdefghm":
+    for ch in "".join(F.STATE_CHARS.values()):
         thr.insert((ch, np.full(2, conf["state_relinearize_threshold"])))
     p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = conf["relinearize_skip"]

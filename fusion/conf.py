@@ -69,7 +69,11 @@ class OdometryConf:
 class StatesConf:
     """Sensor errors as states (GTSAM variables per frame): the odometry's speed-scale error and gyro bias
     (Point2 C(k), random walk; the odometry's rel_sigma_v / sigma_w_bias / corr_time white-noise terms are
-    then left out) and a first-order Gauss-Markov GPS bias per receiver (Point2 per frame, ENU metres)."""
+    then left out) and a first-order Gauss-Markov GPS bias per receiver (Point2 per frame, ENU metres).
+    With gps_multipath_sigma > 0 (exact step only) each receiver's error is the slow bias plus a second, fast
+    Gauss-Markov process, its multipath (std gps_multipath_sigma, correlation time gps_multipath_tau_s):
+    B_r(k) is then the whole error a fix sees and P_r(k) its multipath part (fusion.factors.
+    two_gauss_markov_factors; a receiver's jump statistics map to them: shot_noise_gauss_markov)."""
 
     odometry: bool = True
     scale_sigma: float = 0.03        # prior std: fraction
@@ -80,6 +84,8 @@ class StatesConf:
     gps_bias_sigma: float = 2.0      # m
     gps_bias_tau_s: float = 60.0     # s
     gps_bias_step: str = "exact"     # exact | builtin (fusion.factors.gauss_markov_factors)
+    gps_multipath_sigma: float = 0.0  # m per axis; 0: no multipath state
+    gps_multipath_tau_s: float = 2.0  # s
     gps_receivers: list[str] = list_field("default")   # names for add_gps(receiver=)
 
 

@@ -274,13 +274,22 @@ def _sensor_spec(drive: Drive, engine: dict) -> dict:
 
 
 def _gps_spec(spec: dict, engine: dict) -> dict:
-    """The GPS receiver's bias model from a drive's noise spec (``noise.gps.bias_sigma_m`` / ``bias_tau_s``: the
-    Gauss-Markov bias a simulator drew, as a receiver's datasheet would state it) as the engine's
-    ``states.gps_bias_sigma`` / ``gps_bias_tau_s``, unless the caller set them."""
+    """The GPS receiver's error model from a drive's noise spec, as a receiver's datasheet would state it, unless
+    the caller set it: the Gauss-Markov bias (``noise.gps.bias_sigma_m`` / ``bias_tau_s``) as the engine's
+    ``states.gps_bias_sigma`` / ``gps_bias_tau_s``, and the multipath jumps (``jump_rate_hz``,
+    ``jump_sigma_m``, ``jump_duration_s``) as its multipath state ``states.gps_multipath_sigma`` /
+    ``gps_multipath_tau_s`` (:func:`fusion.factors.shot_noise_gauss_markov`; none where the rate is 0 or with the
+    built-in bias step)."""
     st = dict(engine.get("states", {}))
     for src, dst in (("bias_sigma_m", "gps_bias_sigma"), ("bias_tau_s", "gps_bias_tau_s")):
         if src in spec:
             st.setdefault(dst, float(spec[src]))
+    jumps = all(k in spec for k in ("jump_rate_hz", "jump_sigma_m", "jump_duration_s"))
+    if jumps and float(spec["jump_rate_hz"]) > 0 and st.get("gps_bias_step", "exact") == "exact":
+        sigma, tau = F.shot_noise_gauss_markov(float(spec["jump_rate_hz"]), float(spec["jump_sigma_m"]),
+                                             tuple(spec["jump_duration_s"]))
+        st.setdefault("gps_multipath_sigma", sigma)
+        st.setdefault("gps_multipath_tau_s", tau)
     return {**engine, "states": st} if st else engine
 
 

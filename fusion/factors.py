@@ -28,7 +28,8 @@ __all__ = [
     "integrate_odometry", "visual_innovation", "gps_innovation", "Ad_inv", "PoseOdomSample", "pose_increment_cov",
     "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factors",
     "gps_bias_factor", "gauss_markov_start_sigma", "point_prior", "random_walk_factor", "map_offset_key",
-    "visual_offset_factor", "shift_fix", "GM_STEPS",
+    "visual_offset_factor", "shift_fix", "GM_STEPS", "gps_multipath_key", "two_gauss_markov_factors",
+    "two_gauss_markov_priors", "shot_noise_gauss_markov",
 ]
 
 
@@ -280,8 +281,9 @@ def mahalanobis2(e: np.ndarray, S: np.ndarray) -> float:
 # sensor-error states -------------------------------------------------------------------------
 # Odometry errors: C(k) = (s, b), the speed-scale error (measured v = (1 + s) v_true) and the gyro bias
 # (measured w = w_true + b) in force from frame k on; a random walk from frame to frame. GPS bias of
-# receiver r: a first-order Gauss-Markov Point2 B_r(k) per frame (ENU metres).
-STATE_CHARS = {"odom": "c", "gps": "bdefgh", "map": "m"}
+# receiver r: a first-order Gauss-Markov Point2 B_r(k) per frame (ENU metres); with a multipath state,
+# B_r(k) is the receiver's whole error (slow bias + multipath) and P_r(k) its multipath part.
+STATE_CHARS = {"odom": "c", "gps": "bdefgh", "multipath": "pqrstu", "map": "m"}
 
 
 def odom_state_key(index: int) -> int:
@@ -292,6 +294,11 @@ def odom_state_key(index: int) -> int:
 def gps_bias_key(index: int, receiver: int = 0) -> int:
     """GTSAM key of receiver ``receiver``'s GPS bias at frame ``index``."""
     return gtsam.symbol(STATE_CHARS["gps"][receiver], int(index))
+
+
+def gps_multipath_key(index: int, receiver: int = 0) -> int:
+    """GTSAM key of receiver ``receiver``'s multipath error P_r(k) at frame ``index`` (ENU metres)."""
+    return gtsam.symbol(STATE_CHARS["multipath"][receiver], int(index))
 
 
 def map_offset_key(index: int) -> int:
@@ -382,6 +389,62 @@ def gauss_markov_factors(key_i: int, key_j: int, dt: float, sigma: float, tau: f
     pull = gtsam.PriorFactorPoint2(key_j, np.zeros(2),
                                    gtsam.noiseModel.Isotropic.Sigma(2, sigma * np.sqrt(2.0 * tau / max(dt, 1e-6))))
     return rw, pull
+
+
+def _linear(keys_coeffs: list[tuple[int, float]], sigma: float) -> gtsam.NonlinearFactor:
+    """``sum_i c_i x_i ~ N(0, sigma² I)`` over Point2 keys, exact (linear). Up to three keys: a built-in
+    JacobianFactor linearised at zero in a ``LinearContainerFactor``; four (no such constructor in the Python
+    wrapper): a ``CustomFactor`` with the same constant Jacobians."""
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, max(float(sigma), 1e-9))
+    if len(keys_coeffs) <= 3:
+        lin = gtsam.Values()
+        args: list = []
+        for key, c in keys_coeffs:
+            lin.insert(key, np.zeros(2))
+            args += [key, c * np.eye(2)]
+        return gtsam.LinearContainerFactor(gtsam.JacobianFactor(*args, np.zeros(2), noise), lin)
+    coeffs = [float(c) for _, c in keys_coeffs]
+    return gtsam.CustomFactor(noise, [key for key, _ in keys_coeffs], partial(_linear_error, coeffs))
+
+
+def _linear_error(coeffs: list[float], this: gtsam.CustomFactor, values: gtsam.Values,
+                  H: list[np.ndarray] | None) -> np.ndarray:
+    keys = this.keys()
+    if H is not None:
+        for i, c in enumerate(coeffs):
+            H[i] = c * _I2
+    return sum(c * values.atPoint2(k) for c, k in zip(coeffs, keys))
+
+
+def two_gauss_markov_factors(e_i: int, p_i: int, e_j: int, p_j: int, dt: float, slow: tuple[float, float],
+                             fast: tuple[float, float]) -> tuple[gtsam.LinearContainerFactor, ...]:
+    """One step ``dt`` of a receiver error ``E = b + p``, the sum of two independent first-order Gauss-Markov
+    processes: the slow bias ``b`` and the multipath ``p`` (``slow``, ``fast``: (std, correlation time)).
+    The states are ``E`` (what a GPS fix sees, ``t + E - p_gps``) and ``p``; with ``a = exp(-dt / tau)``:
+    ``(E_j - p_j) - a_b (E_i - p_i) ~ N(0, sb² (1 - a_b²))`` and ``p_j - a_p p_i ~ N(0, sp² (1 - a_p²))``,
+    both exact (linear). Start a chain with :func:`two_gauss_markov_priors`."""
+    (sb, tb), (sp, tp) = slow, fast
+    ab, ap = float(np.exp(-dt / tb)), float(np.exp(-dt / tp))
+    return (_linear([(e_j, 1.0), (p_j, -1.0), (e_i, -ab), (p_i, ab)], sb * np.sqrt(1 - ab * ab)),
+            _linear([(p_j, 1.0), (p_i, -ap)], sp * np.sqrt(1 - ap * ap)))
+
+
+def two_gauss_markov_priors(e: int, p: int, sigma_slow: float, sigma_fast: float
+                            ) -> tuple[gtsam.LinearContainerFactor, ...]:
+    """The stationary start of :func:`two_gauss_markov_factors`' chain: ``E - p ~ N(0, sb²)``, ``p ~ N(0, sp²)``."""
+    return _linear([(e, 1.0), (p, -1.0)], sigma_slow), _linear([(p, 1.0)], sigma_fast)
+
+
+def shot_noise_gauss_markov(rate_hz: float, sigma_m: float, duration_s: tuple[float, float]) -> tuple[float, float]:
+    """(std, correlation time) of the Gauss-Markov process with the same variance and the same integral of its
+    autocovariance (the same low-frequency power) as piecewise-constant multipath events: Poisson arrivals at
+    ``rate_hz``, each an offset ``N(0, sigma_m²)`` per axis lasting ``d ~ U(duration_s)``. Its autocovariance
+    is ``rate sigma_m² E[max(d - |t|, 0)]``: variance ``rate sigma_m² E[d]``, integral ``rate sigma_m² E[d²]``,
+    so ``tau = E[d²] / (2 E[d])`` (``pureacl sim``'s 0.01 Hz, 6 m, 2-6 s: std 1.2 m, tau 2.17 s)."""
+    lo, hi = (float(v) for v in duration_s)
+    mean_d = 0.5 * (lo + hi)
+    mean_d2 = (hi**3 - lo**3) / (3.0 * (hi - lo)) if hi > lo else lo * lo
+    return float(np.sqrt(rate_hz * sigma_m**2 * mean_d)), (mean_d2 / (2.0 * mean_d) if mean_d > 0 else 0.0)
 
 
 def gauss_markov_start_sigma(sigma: float, step: str = "exact") -> float:

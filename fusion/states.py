@@ -1,5 +1,6 @@
 """The per-frame variables besides the pose: the odometry's error state C(k), a Gauss-Markov bias B_r(k) per GPS
-receiver and the map offset M(k), with the map area of each frame (docs/CONTRACTS.md "Sensor errors as states").
+receiver (with its multipath part P_r(k) where configured) and the map offset M(k), with the map area of each
+frame (docs/CONTRACTS.md "Sensor errors as states").
 
 :class:`ErrorStates` says which of them a frame has, their start-of-segment priors, their steps from frame k-1
 to k (random walks, Gauss-Markov steps, a fresh prior on entering a map area) and their initial values. It
@@ -36,6 +37,11 @@ class ErrorStates:
         self.receivers: list[str] = list(st["gps_receivers"]) if st["gps_bias"] else []
         if st["gps_bias_step"] not in F.GM_STEPS:
             raise ValueError(f"states.gps_bias_step {st['gps_bias_step']!r}: choose from {F.GM_STEPS}")
+        self.multipath = bool(self.receivers) and float(st["gps_multipath_sigma"]) > 0
+        if self.multipath and st["gps_bias_step"] != "exact":
+            raise ValueError("states.gps_multipath_sigma > 0 needs states.gps_bias_step: exact")
+        if self.multipath and not float(st["gps_multipath_tau_s"]) > 0:
+            raise ValueError(f"states.gps_multipath_tau_s must be > 0, got {st['gps_multipath_tau_s']}")
         if len(self.receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
         self.areas = MapAreas(conf["map_offset"])
@@ -56,10 +62,11 @@ class ErrorStates:
         return self.receivers.index(receiver)
 
     def keys(self, k: int) -> list[int]:
-        """Keys of frame k's error states (odometry error, GPS bias per receiver, map offset)."""
-        return ([F.odom_state_key(k)] if self.odometry else []) + [
-            F.gps_bias_key(k, r) for r in range(len(self.receivers))] + ([F.map_offset_key(k)] if self.map_offset
-                                                                          else [])
+        """Keys of frame k's error states (odometry error, GPS bias and multipath per receiver, map offset)."""
+        n = len(self.receivers)
+        return ([F.odom_state_key(k)] if self.odometry else []) + [F.gps_bias_key(k, r) for r in range(n)] + (
+            [F.gps_multipath_key(k, r) for r in range(n)] if self.multipath else []) + (
+            [F.map_offset_key(k)] if self.map_offset else [])
 
     def value(self, key: int, k: int) -> np.ndarray:
         """Initial value [2] of an error state of frame k (the area's prior mean for M, else zero)."""
@@ -79,7 +86,15 @@ class ErrorStates:
         graph, kinds = gtsam.NonlinearFactorGraph(), []
         keys = ([(F.odom_state_key(s), [st["scale_sigma"], st["gyro_bias_sigma"]])] if self.odometry else []) + [
             (F.gps_bias_key(s, r), [F.gauss_markov_start_sigma(st["gps_bias_sigma"], st["gps_bias_step"])] * 2)
-            for r in range(len(self.receivers))]
+            for r in range(len(self.receivers)) if not self.multipath]
+        for r in range(len(self.receivers) if self.multipath else 0):
+            e, p = F.gps_bias_key(s, r), F.gps_multipath_key(s, r)
+            for f in F.two_gauss_markov_priors(e, p, st["gps_bias_sigma"], st["gps_multipath_sigma"]):
+                graph.add(f)
+                kinds.append("state_prior")
+            if values is not None:
+                values.insert(e, np.zeros(2))
+                values.insert(p, np.zeros(2))
         means = [np.zeros(2)] * len(keys)
         if self.map_offset:
             mean, sig = self.areas.prior(self.area[s])
@@ -102,8 +117,15 @@ class ErrorStates:
                                            [st["scale_rw"], st["gyro_bias_rw"]], dt))
             kinds.append("state")
         for r in range(len(self.receivers)):
-            for f in F.gauss_markov_factors(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
-                                            st["gps_bias_sigma"], st["gps_bias_tau_s"], st["gps_bias_step"]):
+            if self.multipath:
+                fs = F.two_gauss_markov_factors(
+                    F.gps_bias_key(k - 1, r), F.gps_multipath_key(k - 1, r), F.gps_bias_key(k, r),
+                    F.gps_multipath_key(k, r), dt, (st["gps_bias_sigma"], st["gps_bias_tau_s"]),
+                    (st["gps_multipath_sigma"], st["gps_multipath_tau_s"]))
+            else:
+                fs = F.gauss_markov_factors(F.gps_bias_key(k - 1, r), F.gps_bias_key(k, r), dt,
+                                            st["gps_bias_sigma"], st["gps_bias_tau_s"], st["gps_bias_step"])
+            for f in fs:
                 graph.add(f)
                 kinds.append("state")
         if self.map_offset:
@@ -127,6 +149,8 @@ class ErrorStates:
         a = np.exp(-dt / self.conf["gps_bias_tau_s"])
         for r, b in enumerate(biases):
             values.insert(F.gps_bias_key(k, r), a * np.asarray(b, float))
+            if self.multipath:                      # linear: zero is as good a linearisation point as any
+                values.insert(F.gps_multipath_key(k, r), np.zeros(2))
         if self.map_offset:          # linear in the offset: the area's prior mean is as good a point as any
             values.insert(F.map_offset_key(k), self.areas.prior(self.area[k])[0])
 
