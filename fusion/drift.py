@@ -30,7 +30,8 @@ from .smoother import smooth_log
 # (engine, frame key, frame stamp) -> a PureACL fix {key, pose [3], cov_map [3, 3], converged} or None
 ClosedLoop = Callable[[FusionEngine, int, float], "dict | None"]
 
-__all__ = ["drift_conf", "simulate_visual", "confident_then_honest", "run_drift", "DriftResult", "dead_reckon"]
+__all__ = ["drift_conf", "simulate_visual", "confident_then_honest", "run_drift", "DriftResult", "dead_reckon",
+           "sensor_spec"]
 
 # every key with its type and default: fusion/conf.py (DriftConf)
 drift_conf: dict = default_drift_conf()
@@ -251,6 +252,11 @@ SIM_ODOM_RESIDUAL = (0.005, 0.0005)
 
 
 def _sensor_spec(drive: Drive, engine: dict) -> dict:
+    """:func:`sensor_spec` of a drive's meta.json."""
+    return sensor_spec(drive.meta, engine)
+
+
+def sensor_spec(meta: dict, engine: dict) -> dict:
     """Odometry and GPS-bias error models from the simulator's noise *spec* in meta.json (its sigmas, not
     the drawn values; GPS: :func:`_gps_spec`), unless the caller set them: ``noise.odom.scale_sigma`` and
     ``yaw_rate_bias_sigma``, and the side-slip terms ``lateral_sigma`` / ``yaw_sigma_per_m``:
@@ -259,7 +265,7 @@ def _sensor_spec(drive: Drive, engine: dict) -> dict:
     for its odometry to miss (the engine's defaults describe a real car's, measured on KITTI OXTS), only
     the residual of integrating 50-Hz samples piecewise against the continuous trajectory: zero slip was
     over-confident (docs/RESULTS.md, issue #15)."""
-    noise = drive.meta.get("noise") if isinstance(drive.meta.get("noise"), dict) else {}
+    noise = meta.get("noise") if isinstance(meta.get("noise"), dict) else {}
     engine = _gps_spec(noise.get("gps") or {}, engine)
     spec = noise.get("odom") or {}
     odo = dict(engine.get("odometry", {}))

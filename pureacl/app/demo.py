@@ -41,7 +41,7 @@ import yaml
 import zenoh
 from tqdm import tqdm
 
-from fusion.drift import dead_reckon
+from fusion.drift import dead_reckon, sensor_spec
 from fusion.drive import read_drive
 from fusion.metrics import ate
 from fusion.smoother import smooth_log
@@ -247,7 +247,15 @@ def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journ
                       "startup_prior": None if sc["startup_prior"] is None else
                       {"max_sigma_xy": float(sc["startup_prior"][0]), "max_sigma_yaw": float(sc["startup_prior"][1])}},
         "journal": {"path": str(journal)}, "sync": {"odom_wait_s": float(sc["odom_wait_s"])},
-        "fusion": sc["fusion"] or {}})
+        "fusion": _fusion_conf(sc, drive)})
+
+
+def _fusion_conf(sc: dict, drive: Path) -> dict:
+    """The service's fusion overrides, with the drive's sensor error models where ``service.sensor_spec``."""
+    fusion = dict(sc["fusion"] or {})
+    if not sc["sensor_spec"]:
+        return fusion
+    return sensor_spec(json.loads((drive / "meta.json").read_text()), fusion)
 
 
 def _fresh(path: Path) -> Path:

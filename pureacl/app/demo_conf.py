@@ -61,6 +61,9 @@ class DemoServiceConf:
     startup_prior: list[float] | None = None
     # fusion.engine.default_conf overrides; a short drive: the whole graph
     fusion: dict[str, Any] = field(default_factory=lambda: {"mode": "full"})
+    # the engine takes the drive's sensor error models (meta.json noise: the GPS receiver's bias and multipath,
+    # the odometry's), where fusion does not set them, as `pureacl drift` does (fusion.drift.sensor_spec)
+    sensor_spec: bool = True
 
 
 @dataclass
