@@ -112,6 +112,7 @@ def test_demo_passes_fusion_overrides_through_and_rejects_misspellings():
 def test_demo_passes_its_startup_prior_to_the_service(tmp_path):
     from pureacl.app.demo import service_conf
 
+    (tmp_path / "meta.json").write_text("{}")
     conf = build_conf("demo")
     assert conf["service"]["startup_prior"] == [5.0, 0.26]      # the model's trained range: 5 m, 15 deg
     sc = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")
@@ -119,3 +120,24 @@ def test_demo_passes_its_startup_prior_to_the_service(tmp_path):
     conf["service"]["startup_prior"] = None
     sc = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")
     assert sc["localizer"]["startup_prior"] is None
+
+
+def test_demo_engine_takes_the_drives_sensor_error_models(tmp_path):
+    """The demo's fusion gets the drive's GPS receiver (bias, multipath) and odometry models from meta.json, as
+    `pureacl drift` does; the demo's own fusion keys win; service.sensor_spec=false leaves them out."""
+    import json
+
+    from pureacl.app.demo import service_conf
+
+    gps = {"bias_sigma_m": 2.5, "bias_tau_s": 40.0, "jump_rate_hz": 0.01, "jump_sigma_m": 6.0,
+           "jump_duration_s": [2.0, 6.0]}
+    (tmp_path / "meta.json").write_text(json.dumps({"noise": {"gps": gps, "odom": {"scale_sigma": 0.02}}}))
+    conf = build_conf("demo", overrides=["service.fusion.states.gps_bias_tau_s=30.0"])
+    f = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")["fusion"]
+    st = f["states"]
+    assert st["gps_bias_sigma"] == 2.5 and st["gps_bias_tau_s"] == 30.0            # the demo's key wins
+    assert st["gps_multipath_sigma"] == pytest.approx(1.2) and f["odometry"]["rel_sigma_v"] == 0.02
+    assert f["map_offset"]["enabled"] and f["mode"] == "full"
+    conf["service"]["sensor_spec"] = False
+    f = service_conf(conf, tmp_path, tmp_path / "m.pt", "tcp/127.0.0.1:7447", tmp_path / "j.sqlite")["fusion"]
+    assert f["states"]["gps_multipath_sigma"] == 0.0 and f["states"]["gps_bias_tau_s"] == 30.0
