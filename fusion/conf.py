@@ -107,10 +107,14 @@ class MapOffsetConf:
 @dataclass
 class InlierPolicyConf:
     """PureACL's calibrated inlier probability p (quality.inlier_prob, where the checkpoint has an inlier
-    model): below min_prob the fix is rejected; weight: covariance / max(p, 0.05)."""
+    model): below min_prob the fix is rejected; weight: covariance / max(p, 0.05); mixture: a fix that also
+    brings its inlier component's covariance (add_visual cov_inlier_map) enters, once accepted, as a
+    max-mixture of that component (weight p) and the outlier one (1 - p; covariance such that the mixture's is
+    the fix's cov_map): fusion.factors.visual_mixture_factor."""
 
     min_prob: float = 0.0
     weight: bool = False
+    mixture: bool = False
 
 
 @dataclass

@@ -49,6 +49,7 @@ class DriftResult:
     stats: dict
     gps_odometry_cov: np.ndarray | None = None   # [K, 3, 3] map axes, as published online (NaN: no estimate)
     gps_odometry_log: list[dict] = field(default_factory=list)  # that engine's measurement log
+    visual: list[dict] = field(default_factory=list)  # the PureACL fixes: {key, pose, cov_map, converged, ...}
 
 
 def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
@@ -168,7 +169,8 @@ def _feed(eng: FusionEngine, kind: str, p) -> None:
     elif kind == "gps":
         eng.add_gps(p[0], p[1], p[2], [[p[3], p[4]], [p[4], p[5]]])
     else:
-        eng.add_visual(int(p["key"]), p["pose"], p["cov_map"], p["converged"], p.get("quality"))
+        eng.add_visual(int(p["key"]), p["pose"], p["cov_map"], p["converged"], p.get("quality"),
+                       p.get("cov_inlier_map"))
 
 
 def _table_row(gt: np.ndarray, est: np.ndarray, rpe_m: float) -> dict[str, float]:
@@ -228,7 +230,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
                            "gps_odometry": _nees_mean(gt, traj["gps_odometry"], gps_cov)},
              "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
              "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
-    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log())
+    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log(), visual)
 
 
 def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:
@@ -238,9 +240,12 @@ def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:
 
 
 def _wrong_accepted(gt: np.ndarray, visual: list[dict], eng: FusionEngine, limit_m: float = 1.0) -> dict:
-    """PureACL fixes more than ``limit_m`` off the truth, and how many of them fusion accepted."""
+    """PureACL fixes more than ``limit_m`` off the truth, and how many of them fusion accepted (each fix dict
+    gains ``accepted``: fusion's final word on it, None where it never decided)."""
     last = {d.key: d.accepted for d in eng.decisions() if d.kind == "visual"}  # the final word per fix
     accepted = {k for k, ok in last.items() if ok}
+    for m in visual:
+        m["accepted"] = last.get(m["key"])
     wrong = [m["key"] for m in visual if np.hypot(*(m["pose"][:2] - gt[m["key"], :2])) > limit_m]
     return {"wrong": len(wrong), "wrong_accepted": sum(k in accepted for k in wrong), "fixes": len(visual)}
 

@@ -189,19 +189,24 @@ class FusionEngine:
         return self._attach_gps(stamp, p, cov, r)
 
     def add_visual(self, frame: int | float, pose_map, cov_map, converged: bool,
-                   quality: dict | None = None) -> GateResult:
+                   quality: dict | None = None, cov_inlier_map=None) -> GateResult:
         """A PureACL result for the frame with this key (int) or image stamp (float).
 
         Args:
             pose_map: [3] T_body2map (x, y, yaw) in ENU metres and radians (a torch ``Pose2 []`` is taken
                 too). cov_map: [3, 3] (x, y, yaw) in map axes.
+            cov_inlier_map: [3, 3] map axes, or None: the covariance of the fix's inlier component, where its
+                uncertainty model is a mixture (``visual.inlier.mixture``).
         """
         key = self._resolve_key(frame)
         z = to_gtsam(pose_map)
         cov = np.asarray(cov_map, float).reshape(3, 3)
         stamp = self.stamps[key] if key is not None else float(frame)
-        self._record({"type": "visual", "stamp": stamp, "key": key, "pose": [z.x(), z.y(), z.theta()],
-                      "cov_map": cov.tolist(), "converged": bool(converged), "quality": _plain(quality or {})})
+        rec = {"type": "visual", "stamp": stamp, "key": key, "pose": [z.x(), z.y(), z.theta()],
+               "cov_map": cov.tolist(), "converged": bool(converged), "quality": _plain(quality or {})}
+        if cov_inlier_map is not None:
+            rec["cov_inlier_map"] = np.asarray(cov_inlier_map, float).reshape(3, 3).tolist()
+        self._record(rec)
         cov = cov * self.conf["visual"]["cov_scale"]
         self._counts["visual_received"] += 1
         if key is None:
@@ -218,6 +223,9 @@ class FusionEngine:
             if pol["weight"]:
                 cov = cov / max(float(p_in), 0.05)
         m = Measurement("visual", key, stamp, z, cov, reason)
+        if pol["mixture"] and cov_inlier_map is not None and p_in is not None and reason == "ok":
+            m.extra["mixture"] = _mixture(float(p_in), cov, np.asarray(cov_inlier_map, float).reshape(3, 3)
+                                          * self.conf["visual"]["cov_scale"])
         return self._submit(m)
 
     # decisions -----------------------------------------------------------------------------
@@ -685,6 +693,19 @@ class FusionEngine:
 
 def _zlist(z) -> list[float]:
     return from_gtsam(z).tolist() if isinstance(z, gtsam.Pose2) else np.asarray(z).tolist()
+
+
+def _mixture(p: float, cov: np.ndarray, cov_in: np.ndarray) -> tuple[float, np.ndarray, np.ndarray] | None:
+    """(p, inlier cov, outlier cov) of a fix whose moment-matched covariance ``cov = cov_in + (1 - p) D`` is
+    given with its inlier component ``cov_in``: the outlier component is ``cov_in + D``. None where that is
+    not a proper mixture (p outside (0, 1), or cov - cov_in not positive semi-definite)."""
+    if not (0.0 < p < 1.0) or not np.isfinite(cov_in).all():
+        return None
+    D = (cov - cov_in) / (1.0 - p)
+    D = 0.5 * (D + D.T)
+    if np.linalg.eigvalsh(D).min() < -1e-9 * max(1.0, float(np.abs(D).max())):
+        return None
+    return p, cov_in, cov_in + D
 
 
 def _plain(d: dict) -> dict:

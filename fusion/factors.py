@@ -29,7 +29,7 @@ __all__ = [
     "odom_state_key", "gps_bias_key", "state_jacobian", "corrected", "odom_state_factor", "gauss_markov_factors",
     "gps_bias_factor", "gauss_markov_start_sigma", "point_prior", "random_walk_factor", "map_offset_key",
     "visual_offset_factor", "shift_fix", "GM_STEPS", "gps_multipath_key", "two_gauss_markov_factors",
-    "two_gauss_markov_priors", "shot_noise_gauss_markov",
+    "two_gauss_markov_priors", "shot_noise_gauss_markov", "visual_mixture_factor", "mixture_component",
 ]
 
 
@@ -527,3 +527,46 @@ def random_walk_factor(key_i: int, key_j: int, sigmas_per_sqrt_s: np.ndarray, dt
     """Random walk of a Point2 state over ``dt`` s (built-in ``BetweenFactorPoint2`` with zero motion)."""
     sig = np.asarray(sigmas_per_sqrt_s, float) * np.sqrt(max(dt, 1e-6))
     return gtsam.BetweenFactorPoint2(key_i, key_j, np.zeros(2), gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def visual_mixture_factor(index: int, z: gtsam.Pose2, p_inlier: float, cov_inlier_map: np.ndarray,
+                          cov_outlier_map: np.ndarray, kernel: str | None, k: float, map_offset: bool = False
+                          ) -> gtsam.CustomFactor:
+    """PureACL fix ``z`` as a max-mixture of two Gaussians (map-axes covariances [3, 3] rotated into z's
+    tangent, as :func:`visual_factor`): the inlier component (weight ``p_inlier``, ``cov_inlier_map``) and the
+    outlier one (``1 - p_inlier``, ``cov_outlier_map``). Each linearisation uses the component of the higher
+    likelihood at the current estimate, ``w N(e; 0, S)`` with its normaliser (Olson and Agarwal's max-mixture):
+    a fix near the estimate pulls with the inlier covariance, one far off with the wide one, without a hard
+    decision. The residual is the built-in prior's (or :func:`visual_offset_factor`'s with ``map_offset``),
+    whitened by the chosen component; the noise model is unit (with ``kernel`` on the whitened residual)."""
+    comps = []
+    for w, cov_map in ((p_inlier, cov_inlier_map), (1.0 - p_inlier, cov_outlier_map)):
+        S = cov_map_to_body(np.asarray(cov_map, float), z.theta())
+        L = np.linalg.cholesky(0.5 * (S + S.T))
+        W = np.linalg.inv(L)                                  # whitening: |W e|² = e^T S^-1 e
+        const = float(np.sum(np.log(np.diag(L))) - math.log(max(float(w), 1e-12)))
+        comps.append((W, const))
+    keys = [frame_key(index)] + ([map_offset_key(index)] if map_offset else [])
+    return gtsam.CustomFactor(robust_noise(np.eye(3), kernel, k), keys, partial(_mixture_error, z, comps))
+
+
+def mixture_component(e: np.ndarray, comps: list[tuple[np.ndarray, float]]) -> int:
+    """Index of the component with the lowest negative log-likelihood ``|W e|² / 2 + const`` at residual e."""
+    return int(np.argmin([0.5 * float(np.sum((W @ e) ** 2)) + c for W, c in comps]))
+
+
+def _mixture_error(z: gtsam.Pose2, comps: list[tuple[np.ndarray, float]], this: gtsam.CustomFactor,
+                   values: gtsam.Values, H: list[np.ndarray] | None) -> np.ndarray:
+    keys = this.keys()
+    x = values.atPose2(keys[0])
+    m = values.atPoint2(keys[1]) if len(keys) > 1 else None
+    h = x if m is None else gtsam.Pose2(x.x() + m[0], x.y() + m[1], x.theta())
+    e = gtsam.Pose2.Logmap(z.between(h))
+    W, _ = comps[mixture_component(e, comps)]
+    if H is not None:
+        Jr_inv = np.linalg.inv(gtsam.Pose2.ExpmapDerivative(e))
+        H[0] = W @ Jr_inv
+        if m is not None:
+            c, s = math.cos(x.theta()), math.sin(x.theta())
+            H[1] = W @ Jr_inv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
+    return W @ e

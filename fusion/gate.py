@@ -41,7 +41,8 @@ class Measurement:
     z: object               # gtsam.Pose2 (visual) or np.ndarray [2] ENU m (gps)
     cov: np.ndarray         # [3, 3] map axes (visual) or [2, 2] ENU m² (gps)
     reason: str = "ok"
-    extra: dict = field(default_factory=dict)   # receiver (gps); decided: an earlier decision being replaced
+    extra: dict = field(default_factory=dict)   # receiver (gps); decided: an earlier decision being replaced;
+    #                                             mixture (visual): (p, inlier cov, outlier cov) map axes
 
     @property
     def receiver(self) -> int:
@@ -95,6 +96,9 @@ class Gate:
     def factor(self, m: Measurement):
         """The robust factor of an accepted measurement."""
         sub = self.conf[m.kind]
+        if m.kind == "visual" and m.extra.get("mixture") is not None:
+            p, cov_in, cov_out = m.extra["mixture"]
+            return F.visual_mixture_factor(m.key, m.z, p, cov_in, cov_out, sub["kernel"], sub["k"], self.map_offset)
         if m.kind == "visual":
             make = F.visual_offset_factor if self.map_offset else F.visual_factor
             return make(m.key, m.z, m.cov, sub["kernel"], sub["k"])

@@ -46,7 +46,8 @@ def replay(records: list[dict], origin: GeoOrigin, conf: dict | None = None,
             eng.add_gps(r["stamp"], r["lat"], r["lon"], r["cov"], r.get("receiver", "default"))
         elif t == "visual":
             frame = r["key"] if r.get("key") is not None else r["stamp"]
-            eng.add_visual(frame, np.asarray(r["pose"], float), r["cov_map"], r["converged"], r.get("quality"))
+            eng.add_visual(frame, np.asarray(r["pose"], float), r["cov_map"], r["converged"], r.get("quality"),
+                           r.get("cov_inlier_map"))
         else:
             raise ValueError(f"unknown record type {t!r}")
     return eng

@@ -158,7 +158,8 @@ class VehicleProcessor:
                 self.n_sets += 1
         elif t == "visual":
             self.engine.add_visual(self._key_map.get(rec["key"], rec["key"]), np.asarray(rec["pose"], float),
-                                   np.asarray(rec["cov_map"], float), bool(rec["converged"]), rec.get("quality"))
+                                   np.asarray(rec["cov_map"], float), bool(rec["converged"]), rec.get("quality"),
+                                   rec.get("cov_inlier_map"))
 
     def _recover(self, err: Exception) -> InternalError:
         """After an engine exception: rebuild the engine from the journal (if possible)."""
@@ -247,13 +248,17 @@ class VehicleProcessor:
             recs.append({"type": "visual", "stamp": stamp, "key": key, "pose": visual.pose.tolist(),
                          "cov_map": visual.cov_map.tolist(), "converged": bool(visual.converged),
                          "quality": visual.quality})
+            c_in = getattr(visual, "cov_inlier_map", None)
+            if c_in is not None:                  # the mixture's inlier component, for replays and smoothing
+                recs[-1]["cov_inlier_map"] = np.asarray(c_in, float).tolist()
         self.journal.append(self.name, *recs)
         self.clock.accept("frame", stamp)
         self.n_frames += 1
         self.n_sets += 1
         outs = []
         if visual is not None:
-            gate = self.engine.add_visual(key, visual.pose, visual.cov_map, visual.converged, visual.quality)
+            gate = self.engine.add_visual(key, visual.pose, visual.cov_map, visual.converged, visual.quality,
+                                          getattr(visual, "cov_inlier_map", None))
             outs.append(Output("pose/visual", self._visual_body(stamp, visual, T_init, gate)))
         else:
             self.counters["frames_without_prior"] += 1
@@ -363,6 +368,8 @@ class VehicleProcessor:
                 "x": float(visual.pose[0]), "y": float(visual.pose[1]), "yaw": float(visual.pose[2]),
                 "cov": visual.cov_map.tolist(), "cov_frame": "map", "converged": bool(visual.converged),
                 "quality": {k: _finite(v) for k, v in visual.quality.items()}, "accepted": accepted,
+                "cov_inlier": None if getattr(visual, "cov_inlier_map", None) is None
+                else np.asarray(visual.cov_inlier_map, float).tolist(),
                 "reason": getattr(gate, "reason", None),
                 "mahalanobis": _finite(maha) if maha is not None else None, "init": [float(v) for v in T_init]}
 

@@ -80,7 +80,7 @@ class _FrameImages:
 
 def _fix(k: int, fix) -> dict:
     return {"key": k, "pose": fix.pose, "cov_map": fix.cov_map, "converged": fix.converged, "outlier": False,
-            "quality": fix.quality}
+            "quality": fix.quality, "cov_inlier_map": fix.cov_inlier_map}
 
 
 def closed_loop_localizer(drive: Drive, conf: dict | None = None):

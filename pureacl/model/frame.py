@@ -64,7 +64,9 @@ class FrameFix:
     ``pose`` [3] (x, y, yaw) ``T_body2map`` in the map ENU frame, yaw wrapped to (-pi, pi];
     ``cov_map`` [3, 3] symmetric, map axes; ``converged`` False also when anything is non-finite;
     ``quality`` floats (``cost``, ``num_points``, ``iterations``); ``result`` the full
-    :class:`LocalizationResult` (with diagnostics when asked for) and the tensors it was run on.
+    :class:`LocalizationResult` (with diagnostics when asked for) and the tensors it was run on;
+    ``cov_inlier_map`` [3, 3] map axes or None: where the uncertainty model is a mixture (an outlier term),
+    the covariance of its inlier component (weight ``quality["inlier_prob"]``; ``cov_map`` is the mixture's).
     """
 
     pose: np.ndarray
@@ -73,6 +75,7 @@ class FrameFix:
     quality: dict[str, float] = field(default_factory=dict)
     result: LocalizationResult | None = None
     inputs: dict[str, Any] | None = None
+    cov_inlier_map: np.ndarray | None = None
 
 
 class TileMap(Protocol):
@@ -219,7 +222,10 @@ class FrameLocalizer:
         if np.isfinite(pose[2]):
             pose[2] = math.remainder(pose[2], 2 * math.pi)
         inputs = {"images": ims, "sat_image": sat_t, "sat_camera": sat_cam} if diagnostics else None
-        return FrameFix(pose, 0.5 * (cov + cov.T), converged, q, res if diagnostics else None, inputs)
+        c_in = res.quality.get("cov_inlier")
+        c_in = None if c_in is None else c_in[0].detach().double().cpu().numpy()
+        return FrameFix(pose, 0.5 * (cov + cov.T), converged, q, res if diagnostics else None, inputs,
+                        None if c_in is None else 0.5 * (c_in + c_in.T))
 
     def _satellite(self, e: float, n: float, T0: Pose2) -> tuple[torch.Tensor, OrthoCamera, list | None]:
         """The patch [3, S, S], its OrthoCamera and, when reused (``sat_reuse_m``), its feature levels."""

@@ -260,7 +260,10 @@ class PureACL(nn.Module):
                    tracking: bool = False) -> torch.Tensor:
         """``cov_map [B, 3, 3]`` of the uncertainty model (``conf.uncertainty``, or with ``tracking`` and an enabled
         ``conf.uncertainty_tracking`` that one); adds the quality features of :data:`INLIER_FEATURES`, where an
-        inlier model is fitted ``inlier_prob``, and ``tracking_uncertainty`` (1: the tracking model was used)."""
+        inlier model is fitted ``inlier_prob``, and ``tracking_uncertainty`` (1: the tracking model was used).
+        With an outlier term, the result is the moment-matched covariance of a two-component mixture: the inlier
+        component (``quality["cov_inlier"]``, weight p) and the outlier one (its covariance plus
+        ``outlier_weight * outlier_cov``, weight 1 - p)."""
         tracking = bool(tracking and self.conf["uncertainty_tracking"]["enabled"])
         u = self.conf["uncertainty_tracking"] if tracking else self.conf["uncertainty"]
         scale = float(u["cov_scale"]) if tracking else self.cov_scale
@@ -288,6 +291,7 @@ class PureACL(nn.Module):
             p = torch.sigmoid(x @ coef + u["inlier_bias"])
             quality["inlier_prob"] = p
             if u["outlier_weight"] > 0:
+                quality["cov_inlier"] = cov  # [B, 3, 3] the mixture's inlier component (fusion: max-mixture)
                 out = torch.diag(torch.as_tensor(u["outlier_cov"], dtype=cov.dtype, device=cov.device))
                 cov = torch.where(finite, cov + u["outlier_weight"] * (1 - p.to(cov))[:, None, None] * out, cov)
         return cov

@@ -351,3 +351,20 @@ def test_tracking_uncertainty_model_scales_the_covariance_only_when_asked():
     off = PureACL().eval()          # no tracking model: asking for it changes nothing
     assert torch.allclose(off.calibrated(cov_lm, None, {}, tracking=True), off.cov_scale * cov_lm)
     assert not off.tracking_applies(np.eye(3) * 1e-4) and m.tracking_applies(np.eye(3) * 1e-4)
+
+
+def test_tracking_model_reports_its_inlier_component(build, shipped_front):
+    """The shipped tracking model is a mixture: quality["cov_inlier"] is its inlier component, and cov_map adds
+    exactly outlier_weight (1 - p) diag(outlier_cov) to it (the moment-matched covariance fusion's max-mixture
+    splits again)."""
+    model = load_model(shipped_front).eval()
+    u = model.conf["uncertainty_tracking"]
+    assert u["enabled"] and u["outlier_weight"] > 0
+    b = build.make_batch(W=320, H=96, S=256, seed=5)
+    res = localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"], b["T_init"],
+                   tracking=True)
+    c_in, p = res.quality["cov_inlier"], res.quality["inlier_prob"]
+    out = torch.diag(torch.tensor(u["outlier_cov"], dtype=c_in.dtype))
+    expected = c_in + u["outlier_weight"] * (1 - p)[:, None, None] * out
+    torch.testing.assert_close(res.cov_map.double(), expected.double())
+    assert torch.linalg.eigvalsh(c_in).min() > 0

@@ -1,0 +1,115 @@
+"""The PureACL fixes of the closed loop (``pureacl drift --visual model``) against the truth: how honest their
+covariance is where fusion uses them (issue #14).
+
+Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.loop_fixes --dataset data/sim_cal_loop2
+--json runs/loop_fixes/cal2.json [key=value drift overrides]``.
+
+For each fix it keeps the pose, the covariance (map axes), the uncertainty model it came from
+(``quality.tracking_uncertainty``), its inlier probability, fusion's final decision, and its error against the
+truth in the world and against the **map-registered** truth (the world pose plus the drive's map shift,
+meta.json ``map_shift_m``: what an image matcher measures, and what fusion's map-offset state absorbs). It
+reports the NEES (3 dof) per model and the covariance scale that would make the tracking model's median NEES
+that of a chi-square(3) (2.366), with the fused estimates' mean NEES of the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fusion.drift import drift_conf, run_drift
+from fusion.drive import find_drive, read_drive
+from pureacl.config import merge_strict, parse_overrides
+
+CHI2_3_MEDIAN = 2.366
+
+
+def _nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """[N] e^T P^-1 e of errors [N, 3] (yaw wrapped) and covariances [N, 3, 3]."""
+    e = err.copy()
+    e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+    return np.einsum("ni,nij,nj->n", e, np.linalg.inv(cov), e)
+
+
+def fixes_table(drive, res) -> list[dict]:
+    """One row per fix: stamp, key, model (tracking 1 / wide 0), p, accepted, err_world [3], err_map [3], cov."""
+    shift = np.asarray(drive.meta.get("map_shift_m", [0.0, 0.0]), float)
+    rows = []
+    for f in res.visual:
+        k = int(f["key"])
+        gt = res.gt[k]
+        q = f.get("quality") or {}
+        pose = np.asarray(f["pose"], float)
+        rows.append({"key": k, "tracking": float(np.asarray(q.get("tracking_uncertainty", 0.0)).reshape(-1)[0]),
+                     "inlier_prob": float(np.asarray(q.get("inlier_prob", np.nan)).reshape(-1)[0]),
+                     "accepted": f.get("accepted"), "converged": bool(f.get("converged", True)),
+                     "err_world": (pose - gt).tolist(),
+                     "err_map": (pose - np.array([gt[0] + shift[0], gt[1] + shift[1], gt[2]])).tolist(),
+                     "cov": np.asarray(f["cov_map"], float).tolist()})
+    return rows
+
+
+def _ate_vs_map(drive, res, method: str) -> float:
+    """Position RMSE of a fused trajectory against the map-registered truth (world pose + the map shift)."""
+    shift = np.asarray(drive.meta.get("map_shift_m", [0.0, 0.0]), float)
+    est = res.traj[method]
+    ok = np.isfinite(est[:, 0])
+    d = est[ok, :2] - (res.gt[ok, :2] + shift)
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) if ok.any() else float("nan")
+
+
+def summarise(rows: list[dict]) -> dict:
+    """NEES statistics per uncertainty model, against the world and the map-registered truth."""
+    out = {}
+    for name, sel in (("tracking", [r for r in rows if r["tracking"] > 0.5]),
+                      ("wide", [r for r in rows if r["tracking"] <= 0.5])):
+        if not sel:
+            continue
+        cov = np.array([r["cov"] for r in sel])
+        ok = np.isfinite(cov.reshape(len(cov), -1)).all(1)
+        d = {"fixes": len(sel)}
+        for truth in ("world", "map"):
+            err = np.array([r[f"err_{truth}"] for r in sel])[ok]
+            n = _nees(err, cov[ok])
+            pos = np.linalg.norm(err[:, :2], axis=1)
+            d[truth] = {"nees_mean": float(n.mean()), "nees_median": float(np.median(n)),
+                        "inside_95": float(np.mean(n <= 7.815)), "pos_err_median_m": float(np.median(pos)),
+                        "share_over_1m": float(np.mean(pos > 1.0)),
+                        "scale_for_median": float(np.median(n) / CHI2_3_MEDIAN)}
+        d["sigma_xy_median_m"] = float(np.median(np.sqrt(cov[ok][:, 0, 0] + cov[ok][:, 1, 1])))
+        out[name] = d
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", required=True)
+    ap.add_argument("--drive", default=None)
+    ap.add_argument("--weights", default=None)
+    ap.add_argument("--json", default=None)
+    ap.add_argument("overrides", nargs="*", help="drift config overrides key=value")
+    a = ap.parse_args(argv)
+    from pureacl.app.model_visual import closed_loop_localizer
+
+    conf = merge_strict(drift_conf, parse_overrides(a.overrides))
+    conf["visual"]["mode"] = "model"
+    drive = read_drive(find_drive(a.dataset, a.drive))
+    res = run_drift(drive, conf, None, closed_loop_localizer(drive, {"weights": a.weights,
+                                                                     "every": conf["visual"]["every"]}))
+    rows = fixes_table(drive, res)
+    out = {"dataset": a.dataset, "drive": drive.name, "overrides": a.overrides, "models": summarise(rows),
+           "fused": {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees_mean": res.stats["nees_mean"].get(m),
+                         "ate_rmse_vs_map": _ate_vs_map(drive, res, m)}
+                     for m in ("fused_online", "fused_offline")},
+           "wrong_accepted": res.stats["visual_wrong_accepted"], "fixes": rows}
+    print(json.dumps({k: v for k, v in out.items() if k != "fixes"}, indent=1))
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
