@@ -61,6 +61,23 @@ def _ate_vs_map(drive, res, method: str) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) if ok.any() else float("nan")
 
 
+def nees_parts(drive, res) -> dict:
+    """Mean NEES of the fused online estimate split into position (2 dof, ideal 2) and yaw (1 dof, ideal 1),
+    against the world and the map-registered truth."""
+    shift = np.asarray(drive.meta.get("map_shift_m", [0.0, 0.0]), float)
+    est, cov = res.traj["fused_online"], res.fused_online_cov
+    ok = np.isfinite(est).all(1) & np.isfinite(cov.reshape(len(cov), -1)).all(1)
+    out = {}
+    for truth, off in (("world", np.zeros(2)), ("map", shift)):
+        e = est[ok] - res.gt[ok]
+        e[:, :2] -= off
+        e[:, 2] = (e[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        P = cov[ok]
+        pos = np.einsum("ni,nij,nj->n", e[:, :2], np.linalg.inv(P[:, :2, :2]), e[:, :2])
+        out[truth] = {"position": float(pos.mean()), "yaw": float(np.mean(e[:, 2] ** 2 / P[:, 2, 2]))}
+    return out
+
+
 def summarise(rows: list[dict]) -> dict:
     """NEES statistics per uncertainty model, against the world and the map-registered truth."""
     out = {}
@@ -90,20 +107,35 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--drive", default=None)
     ap.add_argument("--weights", default=None)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--yaw-var-scale", type=float, default=None,
+                    help="run with the tracking model's yaw_var_scale set to this (a copy of the weights)")
     ap.add_argument("overrides", nargs="*", help="drift config overrides key=value")
     a = ap.parse_args(argv)
     from pureacl.app.model_visual import closed_loop_localizer
 
+    weights = a.weights
+    if a.yaw_var_scale is not None:        # a copy of the weights with the tracking model's yaw scale set
+        import shutil
+        import tempfile
+
+        from pureacl.paths import WEIGHTS_DIR
+        from pureacl.train.ship import set_tracking_yaw_var_scale
+
+        weights = str(Path(tempfile.mkdtemp()) / "weights.pt")
+        shutil.copy(a.weights or WEIGHTS_DIR / "pureacl_front.pt", weights)
+        set_tracking_yaw_var_scale("front", a.yaw_var_scale, weights=weights)
     conf = merge_strict(drift_conf, parse_overrides(a.overrides))
     conf["visual"]["mode"] = "model"
     drive = read_drive(find_drive(a.dataset, a.drive))
-    res = run_drift(drive, conf, None, closed_loop_localizer(drive, {"weights": a.weights,
+    res = run_drift(drive, conf, None, closed_loop_localizer(drive, {"weights": weights,
                                                                      "every": conf["visual"]["every"]}))
     rows = fixes_table(drive, res)
-    out = {"dataset": a.dataset, "drive": drive.name, "overrides": a.overrides, "models": summarise(rows),
+    out = {"dataset": a.dataset, "drive": drive.name, "overrides": a.overrides, "yaw_var_scale": a.yaw_var_scale,
+           "models": summarise(rows),
            "fused": {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees_mean": res.stats["nees_mean"].get(m),
                          "ate_rmse_vs_map": _ate_vs_map(drive, res, m)}
                      for m in ("fused_online", "fused_offline")},
+           "fused_online_nees_parts": nees_parts(drive, res),
            "wrong_accepted": res.stats["visual_wrong_accepted"], "fixes": rows}
     print(json.dumps({k: v for k, v in out.items() if k != "fixes"}, indent=1))
     if a.json:

@@ -159,6 +159,9 @@ class TrackingUncertaintyConf(UncertaintyConf):
     enabled: bool = False
     cov_scale: float = 1.0
     prior_ranges: list[float] = list_field(1.0, 1.0, 2.0)
+    # multiplies the yaw variance of this model's covariance (and of its inlier component; the yaw
+    # covariances by its square root), fitted in the closed loop (benchmarks/loop_fixes.py); 1: as calibrated
+    yaw_var_scale: float = 1.0
 
 
 @dataclass

@@ -258,6 +258,18 @@ class PureACL(nn.Module):
 
     def calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor],
                    tracking: bool = False) -> torch.Tensor:
+        """``cov_map [B, 3, 3]`` of :meth:`_calibrated`, the tracking model's ``yaw_var_scale`` applied."""
+        cov = self._calibrated(cov_lm, basin, quality, tracking)
+        s = float(self.conf["uncertainty_tracking"]["yaw_var_scale"])
+        if not (quality["tracking_uncertainty"].any() and s != 1.0):
+            return cov
+        d = torch.tensor([1.0, 1.0, math.sqrt(s)], dtype=cov.dtype, device=cov.device)
+        if "cov_inlier" in quality:
+            quality["cov_inlier"] = quality["cov_inlier"] * d[:, None] * d[None, :]
+        return cov * d[:, None] * d[None, :]
+
+    def _calibrated(self, cov_lm: torch.Tensor, basin: BasinResult | None, quality: dict[str, torch.Tensor],
+                    tracking: bool = False) -> torch.Tensor:
         """``cov_map [B, 3, 3]`` of the uncertainty model (``conf.uncertainty``, or with ``tracking`` and an enabled
         ``conf.uncertainty_tracking`` that one); adds the quality features of :data:`INLIER_FEATURES`, where an
         inlier model is fitted ``inlier_prob``, and ``tracking_uncertainty`` (1: the tracking model was used).

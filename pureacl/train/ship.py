@@ -2,6 +2,7 @@
 
     python -m pureacl.train.ship CHECKPOINT --rig front [--name FILE.pt] [--command "pureacl train ..."] [--note TEXT]
     python -m pureacl.train.ship CALIBRATED --rig front --add-tracking [--command "pureacl eval ... --as tracking"]
+    python -m pureacl.train.ship --rig front --tracking-yaw-var-scale 0.1 [--command "..."]
 
 The shipped file keeps the model config, weights (with the fitted ``cov_scale``) and the
 training/calibration record, and drops the optimizer and RNG state. The sidecar records the
@@ -94,9 +95,33 @@ def add_tracking(calibrated: str | Path, rig: str, out_dir: str | Path = WEIGHTS
     return out
 
 
+def set_tracking_yaw_var_scale(rig: str, scale: float, out_dir: str | Path = WEIGHTS_DIR,
+                               command: str | None = None, weights: str | Path | None = None) -> Path:
+    """Set ``uncertainty_tracking.yaw_var_scale`` of the shipped weights of ``rig`` (or of the checkpoint
+    ``weights``, written in place) to ``scale`` (> 0; fitted in the closed loop, benchmarks/loop_fixes.py),
+    recording it and ``command`` in the sidecar. The network is untouched. Returns the .pt path."""
+    if not scale > 0:
+        raise ValueError(f"yaw_var_scale must be > 0, got {scale}")
+    out = Path(weights) if weights is not None else Path(out_dir) / RIGS[rig]
+    dst = torch.load(out, map_location="cpu", weights_only=False)
+    track = dst["conf"].get("uncertainty_tracking") or {}
+    if not track.get("enabled"):
+        raise ValueError(f"{out} has no enabled tracking uncertainty model (ship one with --add-tracking first)")
+    track["yaw_var_scale"] = float(scale)
+    torch.save(dst, out)
+    side_path = out.with_suffix(".json")
+    if weights is None or side_path.exists():
+        side = json.loads(side_path.read_text()) if side_path.exists() else {"rig": rig}
+        side["model_conf"] = dst["conf"]
+        if command:
+            side["commands"] = [*side.get("commands", []), command]
+        side_path.write_text(json.dumps(side, indent=1, default=str))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="copy a trained checkpoint into the shipped weights")
-    p.add_argument("checkpoint")
+    p.add_argument("checkpoint", nargs="?", help="(not with --tracking-yaw-var-scale alone)")
     p.add_argument("--rig", required=True, choices=sorted(RIGS))
     p.add_argument("--out-dir", default=str(WEIGHTS_DIR))
     p.add_argument("--command", action="append", default=[], help="command(s) that produced it")
@@ -106,7 +131,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--add-tracking", action="store_true",
                    help="CHECKPOINT was calibrated with --as tracking: copy only its tracking uncertainty model into "
                         "the rig's shipped weights")
+    p.add_argument("--tracking-yaw-var-scale", type=float, default=None, metavar="S",
+                   help="set the rig's shipped tracking model's yaw_var_scale to S (fitted in the closed loop: "
+                        "benchmarks/loop_fixes.py); CHECKPOINT, if given, is edited instead")
     a = p.parse_args(argv)
+    if a.tracking_yaw_var_scale is not None:
+        path = set_tracking_yaw_var_scale(a.rig, a.tracking_yaw_var_scale, a.out_dir, "; ".join(a.command) or None,
+                                          a.checkpoint)
+        print(f"set uncertainty_tracking.yaw_var_scale = {a.tracking_yaw_var_scale:g} in {path}")
+        return 0
+    if a.checkpoint is None:
+        p.error("CHECKPOINT is required")
     if a.add_tracking:
         path = add_tracking(a.checkpoint, a.rig, a.out_dir, "; ".join(a.command) or None)
         print(f"added the tracking uncertainty model of {a.checkpoint} to {path}")

@@ -368,3 +368,15 @@ def test_tracking_model_reports_its_inlier_component(build, shipped_front):
     expected = c_in + u["outlier_weight"] * (1 - p)[:, None, None] * out
     torch.testing.assert_close(res.cov_map.double(), expected.double())
     assert torch.linalg.eigvalsh(c_in).min() > 0
+
+
+def test_tracking_yaw_variance_scale():
+    """uncertainty_tracking.yaw_var_scale multiplies the tracking model's yaw variance (its cross terms by the
+    square root) and leaves the wide model alone."""
+    m = PureACL({"uncertainty_tracking": {"enabled": True, "cov_scale": 1.0, "yaw_var_scale": 0.25}}).eval()
+    m.cov_scale.fill_(1.0)
+    cov_lm = torch.tensor([[[1.0, 0.2, 0.1], [0.2, 2.0, 0.3], [0.1, 0.3, 0.04]]])
+    track = m.calibrated(cov_lm, None, {}, tracking=True)
+    d = torch.tensor([1.0, 1.0, 0.5])
+    torch.testing.assert_close(track, cov_lm * d[:, None] * d[None, :])
+    torch.testing.assert_close(m.calibrated(cov_lm, None, {}), cov_lm)

@@ -48,3 +48,30 @@ def test_add_tracking_copies_only_the_tracking_model_into_shipped_weights(tmp_pa
         add_tracking(save_checkpoint(tmp_path / "other.pt", other), "front", tmp_path / "w")
     with pytest.raises(ValueError, match="no enabled uncertainty_tracking"):
         add_tracking(tmp_path / "c.pt", "front", tmp_path / "w")
+
+
+def test_tracking_yaw_var_scale_is_set_in_the_shipped_weights(tmp_path):
+    import pytest
+
+    from pureacl.train.ship import main, set_tracking_yaw_var_scale
+
+    tiny = {"backbone": {"encoder_channels": [8, 8, 8, 8], "feature_dims": [8, 8, 8]}}
+    model = PureACL(tiny)
+    out = ship(save_checkpoint(tmp_path / "c.pt", model), "front", tmp_path / "w", {"commands": ["train"]})
+    with pytest.raises(ValueError, match="no enabled tracking"):
+        set_tracking_yaw_var_scale("front", 0.1, tmp_path / "w")
+    model.conf["uncertainty_tracking"] = {**dict(model.conf["uncertainty_tracking"]), "enabled": True}
+    cal = save_checkpoint(tmp_path / "cal.pt", model)
+    before = {k: v.clone() for k, v in load_model(out).state_dict().items()}
+    from pureacl.train.ship import add_tracking
+
+    add_tracking(cal, "front", tmp_path / "w")
+    assert main(["--rig", "front", "--out-dir", str(tmp_path / "w"), "--tracking-yaw-var-scale", "0.1",
+                 "--command", "loop_fixes"]) == 0
+    shipped = load_model(out)
+    assert shipped.conf["uncertainty_tracking"]["yaw_var_scale"] == 0.1
+    assert all(torch.equal(before[k], v) for k, v in shipped.state_dict().items())
+    side = json.loads(out.with_suffix(".json").read_text())
+    assert side["commands"][-1] == "loop_fixes" and side["model_conf"]["uncertainty_tracking"]["yaw_var_scale"] == 0.1
+    with pytest.raises(ValueError, match="> 0"):
+        set_tracking_yaw_var_scale("front", 0.0, tmp_path / "w")
