@@ -57,7 +57,8 @@ def build_map_localizer(setup: VehicleSetup, conf: dict[str, Any]) -> ModelLocal
     source = open_vehicle_map(setup, conf)
     size, mpp = patch_geometry(lc, rig_for(len(setup.rig.names)))
     return ModelLocalizer(FrameLocalizer.from_checkpoint(lc["checkpoint"], setup.rig, source, setup.origin, size,
-                                                         mpp, lc["device"], sat_reuse_m=lc["sat_reuse_m"]))
+                                                         mpp, lc["device"], sat_reuse_m=lc["sat_reuse_m"]),
+                          lc["tracking_uncertainty"])
 
 
 def build_processor(name: str, setup: VehicleSetup, conf: dict[str, Any], journal: Journal,

@@ -31,15 +31,17 @@ class Localizer(Protocol):
 
 class ModelLocalizer:
     """The service's face of :class:`pureacl.model.FrameLocalizer`: off-map priors become
-    ``map_coverage`` errors of the camera set, everything else is the library's."""
+    ``map_coverage`` errors of the camera set, everything else is the library's. ``tracking_uncertainty``:
+    pass the prior's covariance on (the checkpoint's tracking uncertainty model where it applies), or not
+    (the wide model for every fix)."""
 
-    def __init__(self, frame: FrameLocalizer):
-        self.frame = frame
+    def __init__(self, frame: FrameLocalizer, tracking_uncertainty: bool = True):
+        self.frame, self.tracking_uncertainty = frame, bool(tracking_uncertainty)
 
     def localize(self, images: dict[str, np.ndarray], T_init: np.ndarray, stamp: float,
                  prior_cov: np.ndarray | None = None) -> VisualEstimate:
         try:
-            return self.frame.localize(images, T_init, prior_cov=prior_cov)
+            return self.frame.localize(images, T_init, prior_cov=prior_cov if self.tracking_uncertainty else None)
         except (MapCoverageError, OSError) as err:  # no tiles under the patch, or unreadable ones
             e, n = float(T_init[0]), float(T_init[1])
             raise FrameError(ErrorCode.MAP_COVERAGE,

@@ -26,6 +26,8 @@ localizer:
   sat_reuse_m: 0.0           # > 0 with prior-free-satellite weights (pureacl_front_satfree.pt): reuse a patch's features
   every_n: 1                 # localize every n-th camera set (others: odometry + GPS only)
   startup_prior: null        # e.g. {max_sigma_xy: 2.0, max_sigma_yaw: 0.1}: PureACL before start-up from GPS+odometry
+  tracking_uncertainty: true # fusion's predicted covariance to PureACL (its tracking uncertainty model); false on
+                             # imagery unlike the weights' calibration data (docs/RESULTS.md "Round 9")
   oracle: {sigma_xy: 0.3, sigma_yaw: 0.005, delay_s: 0.0}
 fusion:                      # fusion.engine.default_conf keys; the service defaults to:
   mode: fixed_lag            # bounded memory for a long-running service

@@ -114,6 +114,10 @@ class LocalizerSection(_Section):
     # before fusion's start-up, run PureACL from the provisional pose (GPS + odometry) when its standard
     # deviations are within these (m, rad); null: PureACL waits for start-up
     startup_prior: StartupPrior | None = None
+    # pass fusion's predicted covariance to PureACL, so that a prior certain enough gets the checkpoint's
+    # tracking uncertainty model; false: every fix gets the wide (±5 m / ±15°) model, the safe one on imagery
+    # unlike the weights' calibration data (docs/RESULTS.md "Round 9": over-confident on an unseen real place)
+    tracking_uncertainty: bool = True
     oracle: OracleSection = Field(default_factory=OracleSection)
 
 
