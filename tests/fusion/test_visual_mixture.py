@@ -110,3 +110,76 @@ def test_mixture_needs_the_inlier_component_and_the_policy():
                 eng.add_visual(i // 5, [10.0 * (t - 100.0), 0.0, 0.0], COV_OUT, True, {"inlier_prob": 0.5},
                                COV_IN if not eng.conf["visual"]["inlier"]["mixture"] else None)
         assert _visual_factor_types(eng) == {"PriorFactorPose2"}
+
+
+@pytest.mark.parametrize("offset", [False, True])
+def test_visual_yaw_factor_jacobians(offset):
+    """The fix with the shared yaw error W (and the map offset M): Jacobians against central differences, and
+    the residual is the built-in prior's at the pose with yaw + w and translation + m."""
+    from .test_state_factors import _retract
+
+    z = gtsam.Pose2(10.0, -4.0, 0.6)
+    f = F.visual_yaw_factor(0, z, np.eye(3), None, 0.0, map_offset=offset)
+    x = gtsam.Pose2(10.3, -3.8, 0.65)
+    entries = [(frame_key(0), x)] + ([(F.map_offset_key(0), np.array([0.2, -0.1]))] if offset else [])
+    w = 0.03
+    vals = _values(entries)
+    vals.insert(F.visual_yaw_key(0), w)
+    A, _ = f.linearize(vals).jacobian()
+    num = []
+    for i, (k, v) in enumerate(entries):
+        n = 3 if isinstance(v, gtsam.Pose2) else 2
+        for j in range(n):
+            d = np.zeros(n)
+            d[j] = 1e-6
+            cols = []
+            for sgn in (1, -1):
+                e2 = [(kk, _retract(vv, sgn * d) if ii == i else vv) for ii, (kk, vv) in enumerate(entries)]
+                v2 = _values(e2)
+                v2.insert(F.visual_yaw_key(0), w)
+                cols.append(f.unwhitenedError(v2))
+            num.append((cols[0] - cols[1]) / 2e-6)
+    cols = []
+    for sgn in (1, -1):
+        v2 = _values(entries)
+        v2.insert(F.visual_yaw_key(0), w + sgn * 1e-6)
+        cols.append(f.unwhitenedError(v2))
+    num.append((cols[0] - cols[1]) / 2e-6)
+    assert np.allclose(A, np.stack(num, 1), atol=1e-6)
+    m = entries[1][1] if offset else np.zeros(2)
+    h = gtsam.Pose2(x.x() + m[0], x.y() + m[1], x.theta() + w)
+    assert np.allclose(f.unwhitenedError(vals), gtsam.Pose2.Logmap(z.between(h)))
+
+
+def test_shared_yaw_error_makes_many_fixes_count_less():
+    """Fixes whose yaw shares a slowly varying error: with the W state the yaw marginal after many fixes is
+    larger (the shared part does not average out) and the state is estimated; the scalar Gauss-Markov chain
+    has the process variance."""
+    def run(sigma):
+        conf = merge_strict(default_conf, {"mode": "full", "states": {"gps_bias": False, "visual_yaw_sigma": sigma,
+                                                                      "visual_yaw_tau_s": 2.0}})
+        eng = FusionEngine(conf, GeoOrigin(48.0, 11.0, 0.0))
+        for i in range(500):
+            t = 100.0 + 0.02 * i
+            eng.add_odometry(t, 10.0, 0.0, 0.01, 1e-4)
+            if i % 5 == 0:
+                eng.add_frame(t)
+                eng.add_visual(i // 5, [10.0 * (t - 100.0), 0.0, 0.01], np.diag([0.04, 0.04, 1e-4]), True)
+        return eng
+    with_w, without = run(0.01), run(0.0)
+    k = with_w.latest()[0]
+    assert with_w.backend.marginal(k)[2, 2] > 2.0 * without.backend.marginal(k)[2, 2]
+    assert with_w.backend.has(F.visual_yaw_key(k)) and not without.backend.has(F.visual_yaw_key(k))
+    g, v = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    g.add(gtsam.PriorFactorDouble(F.visual_yaw_key(0), 0.0, gtsam.noiseModel.Isotropic.Sigma(1, 0.01)))
+    v.insert(F.visual_yaw_key(0), 0.0)
+    for i in range(1, 300):
+        g.add(F.scalar_gauss_markov_factor(F.visual_yaw_key(i - 1), F.visual_yaw_key(i), 0.1, 0.01, 2.0))
+        v.insert(F.visual_yaw_key(i), 0.0)
+    m = gtsam.Marginals(g, v)
+    assert m.marginalCovariance(F.visual_yaw_key(299))[0, 0] == pytest.approx(1e-4, rel=1e-6)
+    kv = gtsam.KeyVector()
+    kv.append(F.visual_yaw_key(100))
+    kv.append(F.visual_yaw_key(120))
+    c = m.jointMarginalCovariance(kv).at(F.visual_yaw_key(100), F.visual_yaw_key(120))[0, 0]
+    assert c == pytest.approx(1e-4 * np.exp(-1.0), rel=1e-6)
