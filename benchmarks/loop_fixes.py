@@ -61,11 +61,12 @@ def _ate_vs_map(drive, res, method: str) -> float:
     return float(np.sqrt(np.mean(np.sum(d**2, axis=1)))) if ok.any() else float("nan")
 
 
-def nees_parts(drive, res) -> dict:
-    """Mean NEES of the fused online estimate split into position (2 dof, ideal 2) and yaw (1 dof, ideal 1),
-    against the world and the map-registered truth."""
+def nees_parts(drive, res, method: str = "fused_online") -> dict:
+    """Mean NEES of a fused estimate (online or offline) split into position (2 dof, ideal 2) and yaw (1 dof,
+    ideal 1), against the world and the map-registered truth."""
     shift = np.asarray(drive.meta.get("map_shift_m", [0.0, 0.0]), float)
-    est, cov = res.traj["fused_online"], res.fused_online_cov
+    est = res.traj[method]
+    cov = res.fused_online_cov if method == "fused_online" else res.fused_offline_cov
     ok = np.isfinite(est).all(1) & np.isfinite(cov.reshape(len(cov), -1)).all(1)
     out = {}
     for truth, off in (("world", np.zeros(2)), ("map", shift)):
@@ -136,6 +137,7 @@ def main(argv: list[str] | None = None) -> None:
                          "ate_rmse_vs_map": _ate_vs_map(drive, res, m)}
                      for m in ("fused_online", "fused_offline")},
            "fused_online_nees_parts": nees_parts(drive, res),
+           "fused_offline_nees_parts": nees_parts(drive, res, "fused_offline"),
            "wrong_accepted": res.stats["visual_wrong_accepted"], "fixes": rows}
     print(json.dumps({k: v for k, v in out.items() if k != "fixes"}, indent=1))
     if a.json:

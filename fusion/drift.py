@@ -51,6 +51,7 @@ class DriftResult:
     gps_odometry_log: list[dict] = field(default_factory=list)  # that engine's measurement log
     visual: list[dict] = field(default_factory=list)  # the PureACL fixes: {key, pose, cov_map, converged, ...}
     fused_online_cov: np.ndarray | None = None   # [K, 3, 3] map axes, as published online (NaN: no estimate)
+    fused_offline_cov: np.ndarray | None = None  # [K, 3, 3] map axes, the batch marginals (NaN: none)
 
 
 def simulate_visual(drive: Drive, conf: dict) -> list[dict]:
@@ -231,7 +232,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
                            "gps_odometry": _nees_mean(gt, traj["gps_odometry"], gps_cov)},
              "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
              "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
-    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log(), visual, cov)
+    return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log(), visual, cov, off_cov)
 
 
 def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:
