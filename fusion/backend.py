@@ -22,7 +22,7 @@ def make_isam2_params(conf: dict, factorization: str | None = None) -> gtsam.ISA
     t = np.broadcast_to(np.asarray(conf["relinearize_threshold"], float), (3,))   # poses: [x, y, yaw] or one number
     thr.insert(("x", np.array(t)))                  # the states enter (nearly) linearly: never relinearised
     for ch in "".join(F.STATE_CHARS.values()):
-        thr.insert((ch, np.full(F.STATE_DIMS.get(ch, 2), conf["state_relinearize_threshold"])))
+        thr.insert((ch, np.full(2, conf["state_relinearize_threshold"])))
     p.setRelinearizeThreshold(thr)
     p.relinearizeSkip = conf["relinearize_skip"]
     p.setFactorization(factorization or conf["factorization"])
@@ -103,8 +103,7 @@ class Backend:
         all_values = gtsam.Values()
         for k in lin.keys():
             if not values.exists(k):
-                all_values.insert(k, lin.atPose2(k) if _is_frame(k) else lin.atDouble(k) if _dims(k) == 1
-                                  else lin.atPoint2(k))
+                all_values.insert(k, lin.atPose2(k) if _is_frame(k) else lin.atPoint2(k))
         all_values.insert(values)
         clean = gtsam.NonlinearFactorGraph()
         for i in range(graph.size()):
@@ -143,18 +142,9 @@ class Backend:
         """[2] estimate of a Point2 state (sensor error)."""
         return np.asarray(self.solver.calculateEstimatePoint2(key), float)
 
-    def estimate_double(self, key: int) -> float:
-        """Estimate of a scalar state."""
-        return float(self.solver.calculateEstimateDouble(key))
-
     def marginal_key(self, key: int) -> np.ndarray:
         """Marginal covariance of any variable (its tangent)."""
         return np.asarray(self.solver.marginalCovariance(key))
-
-
-def _dims(key: int) -> int:
-    """Dimension of an error state's key (Point2: 2; the scalar states: 1)."""
-    return F.STATE_DIMS.get(chr(gtsam.Symbol(key).chr()), 2)
 
 
 def _is_frame(key: int) -> bool:

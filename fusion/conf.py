@@ -73,10 +73,7 @@ class StatesConf:
     With gps_multipath_sigma > 0 (exact step only) each receiver's error is the slow bias plus a second, fast
     Gauss-Markov process, its multipath (std gps_multipath_sigma, correlation time gps_multipath_tau_s):
     B_r(k) is then the whole error a fix sees and P_r(k) its multipath part (fusion.factors.
-    two_gauss_markov_factors; a receiver's jump statistics map to them: shot_noise_gauss_markov).
-    With visual_yaw_sigma > 0 the PureACL fixes of nearby frames share a yaw error: a scalar first-order
-    Gauss-Markov W(k) (std visual_yaw_sigma, correlation time visual_yaw_tau_s) added to the yaw each fix
-    measures, beside its own (white) covariance (fusion.factors.visual_yaw_factor)."""
+    two_gauss_markov_factors; a receiver's jump statistics map to them: shot_noise_gauss_markov)."""
 
     odometry: bool = True
     scale_sigma: float = 0.03        # prior std: fraction
@@ -89,8 +86,6 @@ class StatesConf:
     gps_bias_step: str = "exact"     # exact | builtin (fusion.factors.gauss_markov_factors)
     gps_multipath_sigma: float = 0.0  # m per axis; 0: no multipath state
     gps_multipath_tau_s: float = 2.0  # s
-    visual_yaw_sigma: float = 0.0    # rad; > 0: a Gauss-Markov yaw error W(k) shared by nearby PureACL fixes
-    visual_yaw_tau_s: float = 0.6    # s
     gps_receivers: list[str] = list_field("default")   # names for add_gps(receiver=)
 
 

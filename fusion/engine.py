@@ -84,7 +84,7 @@ class FusionEngine:
         self._rejected: deque[Measurement] = deque(maxlen=self.conf["max_rejected"])   # offline re-gating
         self._closed: list[tuple[int, gtsam.NonlinearFactorGraph, list[str]]] = []   # earlier segments (full)
         self._accepted_ids: set[tuple[str, int, float]] = set()   # accepted measurements (full, for re-gating)
-        self.gate = Gate(self.conf, self._mo, bool(self.states.receivers), self.states.visual_yaw)
+        self.gate = Gate(self.conf, self._mo, bool(self.states.receivers))
         self.initializer = Initializer(self.conf["startup"], self.gate, self.areas)
         self._reset_segment(0)
 
@@ -293,10 +293,9 @@ class FusionEngine:
     def _innovation(self, m: Measurement, x_hat: gtsam.Pose2) -> tuple[np.ndarray, np.ndarray]:
         """Innovation and its covariance (:meth:`Gate.innovation`) of a measurement against its frame's current
         estimate ``x_hat`` and marginal (and the marginal of the map offset / GPS bias it also measures)."""
-        sk, wk = self.gate.state_key(m.kind, m.key, m.receiver), self.gate.yaw_key(m.kind, m.key)
+        sk = self.gate.state_key(m.kind, m.key, m.receiver)
         state = None if sk is None else (self.backend.estimate_point(sk), self.backend.marginal_key(sk))
-        yaw = None if wk is None else (self.backend.estimate_double(wk), float(self.backend.marginal_key(wk)[0, 0]))
-        return self.gate.innovation(m.kind, x_hat, self.backend.marginal(m.key), m.z, m.cov, state, yaw)
+        return self.gate.innovation(m.kind, x_hat, self.backend.marginal(m.key), m.z, m.cov, state)
 
     def _keeps_graph(self) -> bool:
         return self.conf["store_graph"] and self.conf["mode"] == "full"

@@ -30,7 +30,6 @@ __all__ = [
     "gps_bias_factor", "gauss_markov_start_sigma", "point_prior", "random_walk_factor", "map_offset_key",
     "visual_offset_factor", "shift_fix", "GM_STEPS", "gps_multipath_key", "two_gauss_markov_factors",
     "two_gauss_markov_priors", "shot_noise_gauss_markov", "visual_mixture_factor", "mixture_component",
-    "visual_yaw_key", "scalar_gauss_markov_factor", "visual_yaw_factor", "STATE_DIMS",
 ]
 
 
@@ -284,8 +283,7 @@ def mahalanobis2(e: np.ndarray, S: np.ndarray) -> float:
 # (measured w = w_true + b) in force from frame k on; a random walk from frame to frame. GPS bias of
 # receiver r: a first-order Gauss-Markov Point2 B_r(k) per frame (ENU metres); with a multipath state,
 # B_r(k) is the receiver's whole error (slow bias + multipath) and P_r(k) its multipath part.
-STATE_CHARS = {"odom": "c", "gps": "bdefgh", "multipath": "pqrstu", "map": "m", "visual_yaw": "w"}
-STATE_DIMS = {"w": 1}     # every other state is a Point2
+STATE_CHARS = {"odom": "c", "gps": "bdefgh", "multipath": "pqrstu", "map": "m"}
 
 
 def odom_state_key(index: int) -> int:
@@ -301,11 +299,6 @@ def gps_bias_key(index: int, receiver: int = 0) -> int:
 def gps_multipath_key(index: int, receiver: int = 0) -> int:
     """GTSAM key of receiver ``receiver``'s multipath error P_r(k) at frame ``index`` (ENU metres)."""
     return gtsam.symbol(STATE_CHARS["multipath"][receiver], int(index))
-
-
-def visual_yaw_key(index: int) -> int:
-    """GTSAM key of frame ``index``'s shared PureACL yaw error W(k) (a double, radians)."""
-    return gtsam.symbol(STATE_CHARS["visual_yaw"], int(index))
 
 
 def map_offset_key(index: int) -> int:
@@ -577,46 +570,3 @@ def _mixture_error(z: gtsam.Pose2, comps: list[tuple[np.ndarray, float]], this: 
             c, s = math.cos(x.theta()), math.sin(x.theta())
             H[1] = W @ Jr_inv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
     return W @ e
-
-
-def scalar_gauss_markov_factor(key_i: int, key_j: int, dt: float, sigma: float, tau: float
-                               ) -> gtsam.LinearContainerFactor:
-    """The exact step ``w_j = a w_i + n`` of a scalar first-order Gauss-Markov state (``a = exp(-dt / tau)``,
-    ``n ~ N(0, sigma² (1 - a²))``; built-in JacobianFactor in a LinearContainerFactor, doubles at zero)."""
-    a = float(np.exp(-dt / tau))
-    noise = gtsam.noiseModel.Isotropic.Sigma(1, max(sigma * np.sqrt(1 - a * a), 1e-12))
-    lin = gtsam.Values()
-    lin.insert(key_i, 0.0)
-    lin.insert(key_j, 0.0)
-    jf = gtsam.JacobianFactor(key_i, np.array([[-a]]), key_j, np.array([[1.0]]), np.zeros(1), noise)
-    return gtsam.LinearContainerFactor(jf, lin)
-
-
-def visual_yaw_factor(index: int, z: gtsam.Pose2, cov_map: np.ndarray, kernel: str | None, k: float,
-                      map_offset: bool = False) -> gtsam.CustomFactor:
-    """PureACL fix ``z`` on frame ``index`` with the shared yaw error W(index) (and the map offset M(index)
-    with ``map_offset``): ``e = Log(z^-1 h)``, ``h = Pose2(t + m, yaw + w)``, noise ``cov_map`` [3, 3] rotated
-    into z's tangent (as :func:`visual_factor`). Jacobians (right perturbations): ``de/dX = Jr^-1(e)
-    blockdiag(R(-w), 1)``, ``de/dm = Jr^-1(e) [R(yaw + w)^T; 0]``, ``de/dw = Jr^-1(e) [0, 0, 1]^T``."""
-    noise = robust_noise(cov_map_to_body(cov_map, z.theta()), kernel, k)
-    keys = [frame_key(index)] + ([map_offset_key(index)] if map_offset else []) + [visual_yaw_key(index)]
-    return gtsam.CustomFactor(noise, keys, partial(_visual_yaw_error, z))
-
-
-def _visual_yaw_error(z: gtsam.Pose2, this: gtsam.CustomFactor, values: gtsam.Values,
-                      H: list[np.ndarray] | None) -> np.ndarray:
-    keys = this.keys()
-    x, w = values.atPose2(keys[0]), values.atDouble(keys[-1])
-    m = values.atPoint2(keys[1]) if len(keys) == 3 else np.zeros(2)
-    th = x.theta() + w
-    h = gtsam.Pose2(x.x() + m[0], x.y() + m[1], th)
-    e = gtsam.Pose2.Logmap(z.between(h))
-    if H is not None:
-        Jr_inv = np.linalg.inv(gtsam.Pose2.ExpmapDerivative(e))
-        cw, sw = math.cos(w), math.sin(w)
-        H[0] = Jr_inv @ np.array([[cw, sw, 0.0], [-sw, cw, 0.0], [0.0, 0.0, 1.0]])
-        if len(keys) == 3:
-            c, s = math.cos(th), math.sin(th)
-            H[1] = Jr_inv @ np.array([[c, s], [-s, c], [0.0, 0.0]])
-        H[-1] = Jr_inv[:, 2:3]
-    return e

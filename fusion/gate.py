@@ -59,9 +59,8 @@ class Gate:
         gps_bias: GPS fixes measure position + receiver bias ``B_r(k)`` (``states.gps_bias``).
     """
 
-    def __init__(self, conf: dict, map_offset: bool, gps_bias: bool, visual_yaw: bool = False):
+    def __init__(self, conf: dict, map_offset: bool, gps_bias: bool):
         self.conf, self.map_offset, self.gps_bias = conf, bool(map_offset), bool(gps_bias)
-        self.visual_yaw = bool(visual_yaw)
         self.threshold = {"visual": chi2_ppf(conf["visual"]["gate_prob"], 3),
                           "gps": chi2_ppf(conf["gps"]["gate_prob"], 2),
                           "link": chi2_ppf(conf["link_prob"], 3)}   # offline: odometry between segments
@@ -72,34 +71,23 @@ class Gate:
             return F.map_offset_key(key) if self.map_offset else None
         return F.gps_bias_key(key, receiver) if self.gps_bias else None
 
-    def yaw_key(self, kind: str, key: int) -> int | None:
-        """Key of the PureACL fixes' shared yaw error W(key) a visual measurement also sees, or None."""
-        return F.visual_yaw_key(key) if kind == "visual" and self.visual_yaw else None
-
     def innovation(self, kind: str, x_hat: gtsam.Pose2, P: np.ndarray, z, cov: np.ndarray,
-                   state: tuple[np.ndarray, np.ndarray] | None = None,
-                   yaw_state: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+                   state: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Innovation of ``z`` against the frame estimate ``x_hat`` with tangent marginal ``P [3, 3]``, and its
         covariance: (e [3], S [3, 3]) in ``x_hat``'s tangent (visual) or (e [2], S [2, 2]) in ENU axes (GPS);
-        ``state`` (mean [2], cov [2, 2]) of :meth:`state_key`'s variable where there is one, ``yaw_state``
-        (mean, variance) of :meth:`yaw_key`'s (cross terms left out, as for the GPS bias)."""
+        ``state`` (mean [2], cov [2, 2]) of :meth:`state_key`'s variable where there is one."""
         if kind == "visual":
             if state is not None:
                 z, cov = F.shift_fix(z, cov, *state)
-            if yaw_state is not None:
-                z = gtsam.Pose2(z.x(), z.y(), z.theta() - float(yaw_state[0]))
-                cov = np.array(cov, float, copy=True)
-                cov[2, 2] += float(yaw_state[1])
             return F.visual_innovation(x_hat, P, z, cov)
         if state is not None:
             z, cov = np.asarray(z) - state[0], cov + state[1]
         return F.gps_innovation(x_hat, P, z, cov)
 
     def statistic(self, kind: str, x_hat: gtsam.Pose2, P: np.ndarray, z, cov: np.ndarray,
-                  state: tuple[np.ndarray, np.ndarray] | None = None,
-                  yaw_state: tuple[float, float] | None = None) -> float:
+                  state: tuple[np.ndarray, np.ndarray] | None = None) -> float:
         """Squared Mahalanobis distance of :meth:`innovation`."""
-        return F.mahalanobis2(*self.innovation(kind, x_hat, P, z, cov, state, yaw_state))
+        return F.mahalanobis2(*self.innovation(kind, x_hat, P, z, cov, state))
 
     def passes(self, kind: str, d2: float) -> bool:
         """Whether a statistic passes (always, with ``<kind>.gate: false``)."""
@@ -108,8 +96,6 @@ class Gate:
     def factor(self, m: Measurement):
         """The robust factor of an accepted measurement."""
         sub = self.conf[m.kind]
-        if m.kind == "visual" and self.visual_yaw:
-            return F.visual_yaw_factor(m.key, m.z, m.cov, sub["kernel"], sub["k"], self.map_offset)
         if m.kind == "visual" and m.extra.get("mixture") is not None:
             p, cov_in, cov_out = m.extra["mixture"]
             return F.visual_mixture_factor(m.key, m.z, p, cov_in, cov_out, sub["kernel"], sub["k"], self.map_offset)

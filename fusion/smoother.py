@@ -150,12 +150,10 @@ def _regate(eng: FusionEngine, graph: gtsam.NonlinearFactorGraph, values: gtsam.
         seen.add(ident)
         z = gtsam.Pose2(*r["z"]) if r["kind"] == "visual" else np.asarray(r["z"])
         m = Measurement(r["kind"], k, r["stamp"], z, np.asarray(r["cov"]), extra={"receiver": r["receiver"]})
-        sk, wk = eng.gate.state_key(m.kind, k, m.receiver), eng.gate.yaw_key(m.kind, k)
+        sk = eng.gate.state_key(m.kind, k, m.receiver)
         state = None if sk is None else (values.atPoint2(sk), marg.marginalCovariance(sk))
-        yaw = None if wk is None or not values.exists(wk) else (values.atDouble(wk),
-                                                                float(marg.marginalCovariance(wk)[0, 0]))
         d2 = eng.gate.statistic(m.kind, values.atPose2(frame_key(k)), marg.marginalCovariance(frame_key(k)),
-                                m.z, m.cov, state, yaw)
+                                m.z, m.cov, state)
         if d2 <= eng.gate.threshold[m.kind]:
             out.add(eng.gate.factor(m))
     return out

@@ -1,6 +1,6 @@
 """The per-frame variables besides the pose: the odometry's error state C(k), a Gauss-Markov bias B_r(k) per GPS
-receiver (with its multipath part P_r(k) where configured), the map offset M(k) and the PureACL fixes' shared
-yaw error W(k) where configured, with the map area of each frame (docs/CONTRACTS.md "Sensor errors as states").
+receiver (with its multipath part P_r(k) where configured) and the map offset M(k), with the map area of each
+frame (docs/CONTRACTS.md "Sensor errors as states").
 
 :class:`ErrorStates` says which of them a frame has, their start-of-segment priors, their steps from frame k-1
 to k (random walks, Gauss-Markov steps, a fresh prior on entering a map area) and their initial values. It
@@ -44,9 +44,6 @@ class ErrorStates:
             raise ValueError(f"states.gps_multipath_tau_s must be > 0, got {st['gps_multipath_tau_s']}")
         if len(self.receivers) > len(F.STATE_CHARS["gps"]):
             raise ValueError(f"at most {len(F.STATE_CHARS['gps'])} GPS receivers")
-        self.visual_yaw = float(st["visual_yaw_sigma"]) > 0
-        if self.visual_yaw and not float(st["visual_yaw_tau_s"]) > 0:
-            raise ValueError(f"states.visual_yaw_tau_s must be > 0, got {st['visual_yaw_tau_s']}")
         self.areas = MapAreas(conf["map_offset"])
         self.offset_rw = float(conf["map_offset"]["rw_sigma"])
         self.area: dict[int, str] = {}      # map area of each frame (map_offset)
@@ -69,14 +66,12 @@ class ErrorStates:
         n = len(self.receivers)
         return ([F.odom_state_key(k)] if self.odometry else []) + [F.gps_bias_key(k, r) for r in range(n)] + (
             [F.gps_multipath_key(k, r) for r in range(n)] if self.multipath else []) + (
-            [F.map_offset_key(k)] if self.map_offset else []) + ([F.visual_yaw_key(k)] if self.visual_yaw else [])
+            [F.map_offset_key(k)] if self.map_offset else [])
 
-    def value(self, key: int, k: int) -> np.ndarray | float:
-        """Initial value [2] of an error state of frame k (the area's prior mean for M, else zero; 0.0 for W)."""
+    def value(self, key: int, k: int) -> np.ndarray:
+        """Initial value [2] of an error state of frame k (the area's prior mean for M, else zero)."""
         if self.map_offset and key == F.map_offset_key(k):
             return self.areas.prior(self.area.get(k, "all"))[0]
-        if self.visual_yaw and key == F.visual_yaw_key(k):
-            return 0.0
         return np.zeros(2)
 
     def place(self, k: int, pose_map: gtsam.Pose2) -> None:
@@ -110,12 +105,6 @@ class ErrorStates:
             kinds.append("state_prior")
             if values is not None:
                 values.insert(key, mean)
-        if self.visual_yaw:
-            graph.add(gtsam.PriorFactorDouble(F.visual_yaw_key(s), 0.0,
-                                              gtsam.noiseModel.Isotropic.Sigma(1, float(st["visual_yaw_sigma"]))))
-            kinds.append("state_prior")
-            if values is not None:
-                values.insert(F.visual_yaw_key(s), 0.0)
         return graph, kinds
 
     def steps(self, k: int, dt: float) -> Factors:
@@ -139,10 +128,6 @@ class ErrorStates:
             for f in fs:
                 graph.add(f)
                 kinds.append("state")
-        if self.visual_yaw:
-            graph.add(F.scalar_gauss_markov_factor(F.visual_yaw_key(k - 1), F.visual_yaw_key(k), dt,
-                                                   float(st["visual_yaw_sigma"]), float(st["visual_yaw_tau_s"])))
-            kinds.append("state")
         if self.map_offset:
             self.area.setdefault(k, self.area.get(k - 1, "all"))    # a frame never placed: its predecessor's area
             if self.area[k] == self.area.get(k - 1):
@@ -168,8 +153,6 @@ class ErrorStates:
                 values.insert(F.gps_multipath_key(k, r), np.zeros(2))
         if self.map_offset:          # linear in the offset: the area's prior mean is as good a point as any
             values.insert(F.map_offset_key(k), self.areas.prior(self.area[k])[0])
-        if self.visual_yaw:
-            values.insert(F.visual_yaw_key(k), 0.0)
 
     def leaves_area(self, k: int) -> bool:
         """Whether frame k is the last frame of a visit to its map area (map offset only)."""
