@@ -2,7 +2,8 @@
 covariance is where fusion uses them (issue #14).
 
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python -m benchmarks.loop_fixes --dataset data/sim_cal_loop2
---json runs/loop_fixes/cal2.json [key=value drift overrides]``.
+--json runs/loop_fixes/cal2.json [key=value drift overrides]``; several drives and their means:
+``--dataset A --dataset B --drive all``.
 
 For each fix it keeps the pose, the covariance (map axes), the uncertainty model it came from
 (``quality.tracking_uncertainty``), its inlier probability, fusion's final decision, and its error against the
@@ -102,18 +103,57 @@ def summarise(rows: list[dict]) -> dict:
     return out
 
 
+def run_drive(dataset: str, drive_name: str | None, conf: dict, weights: str | None) -> dict:
+    """The closed loop on one drive: the figures of the module docstring (``fixes``: one row per fix)."""
+    from pureacl.app.model_visual import closed_loop_localizer
+
+    drive = read_drive(find_drive(dataset, drive_name))
+    res = run_drift(drive, conf, None, closed_loop_localizer(drive, {"weights": weights,
+                                                                     "every": conf["visual"]["every"]}))
+    rows = fixes_table(drive, res)
+    return {"dataset": dataset, "drive": drive.name, "frames": int(len(res.gt)),
+            "map_shift_m": [float(v) for v in drive.meta.get("map_shift_m", [0.0, 0.0])],
+            "models": summarise(rows),
+            "fused": {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees_mean": res.stats["nees_mean"].get(m),
+                          "ate_rmse_vs_map": _ate_vs_map(drive, res, m)}
+                      for m in ("fused_online", "fused_offline")},
+            "fused_online_nees_parts": nees_parts(drive, res),
+            "fused_offline_nees_parts": nees_parts(drive, res, "fused_offline"),
+            "wrong_accepted": res.stats["visual_wrong_accepted"], "fixes": rows}
+
+
+def aggregate(drives: list[dict], shift_sigma_m: float = 0.3) -> dict:
+    """Means over drives of the fused NEES and ATE (plain and weighted by frames), and the drives' map shifts
+    against their prior: ``shift_chi2`` = sum |shift|² / sigma² (2 dof per drive, so ``shift_dof``)."""
+    w = np.array([d["frames"] for d in drives], float)
+    out = {"drives": len(drives), "frames": int(w.sum())}
+    for m in ("fused_online", "fused_offline"):
+        for key in ("nees_mean", "ate_rmse"):
+            v = np.array([d["fused"][m][key] for d in drives], float)
+            out[f"{m}_{key}"] = float(v.mean())
+            out[f"{m}_{key}_frame_weighted"] = float((v * w).sum() / w.sum())
+    out["shift_chi2"] = float(sum(np.sum(np.square(d["map_shift_m"])) for d in drives) / shift_sigma_m**2)
+    out["shift_dof"] = 2 * len(drives)
+    return out
+
+
+def _drive_names(dataset: str, drive: str | None) -> list[str | None]:
+    if drive != "all":
+        return [drive]
+    return sorted(p.name for p in (Path(dataset) / "logs").iterdir() if (p / "meta.json").exists())
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--dataset", required=True)
-    ap.add_argument("--drive", default=None)
+    ap.add_argument("--dataset", required=True, action="append",
+                    help="dataset root (repeat for several; with --drive all, every drive of each)")
+    ap.add_argument("--drive", default=None, help="drive name under logs/ (default: the first; all: every one)")
     ap.add_argument("--weights", default=None)
     ap.add_argument("--json", default=None)
     ap.add_argument("--yaw-var-scale", type=float, default=None,
                     help="run with the tracking model's yaw_var_scale set to this (a copy of the weights)")
     ap.add_argument("overrides", nargs="*", help="drift config overrides key=value")
     a = ap.parse_args(argv)
-    from pureacl.app.model_visual import closed_loop_localizer
-
     weights = a.weights
     if a.yaw_var_scale is not None:        # a copy of the weights with the tracking model's yaw scale set
         import shutil
@@ -127,19 +167,13 @@ def main(argv: list[str] | None = None) -> None:
         set_tracking_yaw_var_scale("front", a.yaw_var_scale, weights=weights)
     conf = merge_strict(drift_conf, parse_overrides(a.overrides))
     conf["visual"]["mode"] = "model"
-    drive = read_drive(find_drive(a.dataset, a.drive))
-    res = run_drift(drive, conf, None, closed_loop_localizer(drive, {"weights": weights,
-                                                                     "every": conf["visual"]["every"]}))
-    rows = fixes_table(drive, res)
-    out = {"dataset": a.dataset, "drive": drive.name, "overrides": a.overrides, "yaw_var_scale": a.yaw_var_scale,
-           "models": summarise(rows),
-           "fused": {m: {"ate_rmse": res.table[m]["ate_rmse"], "nees_mean": res.stats["nees_mean"].get(m),
-                         "ate_rmse_vs_map": _ate_vs_map(drive, res, m)}
-                     for m in ("fused_online", "fused_offline")},
-           "fused_online_nees_parts": nees_parts(drive, res),
-           "fused_offline_nees_parts": nees_parts(drive, res, "fused_offline"),
-           "wrong_accepted": res.stats["visual_wrong_accepted"], "fixes": rows}
-    print(json.dumps({k: v for k, v in out.items() if k != "fixes"}, indent=1))
+    runs = [run_drive(ds, name, conf, weights) for ds in a.dataset for name in _drive_names(ds, a.drive)]
+    out = runs[0] if len(runs) == 1 else {"drives": runs, "mean": aggregate(runs)}
+    out = {**out, "overrides": a.overrides, "yaw_var_scale": a.yaw_var_scale}
+    brief = {k: v for k, v in out.items() if k != "fixes"} if len(runs) == 1 else {
+        "mean": out["mean"], "per_drive": [{k: r[k] for k in ("dataset", "drive", "frames", "map_shift_m", "fused")}
+                                           for r in runs]}
+    print(json.dumps(brief, indent=1))
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(out))
