@@ -189,7 +189,7 @@ class FusionEngine:
         return self._attach_gps(stamp, p, cov, r)
 
     def add_visual(self, frame: int | float, pose_map, cov_map, converged: bool,
-                   quality: dict | None = None, cov_inlier_map=None) -> GateResult:
+                   quality: dict | None = None, cov_inlier_map: np.ndarray | None = None) -> GateResult:
         """A PureACL result for the frame with this key (int) or image stamp (float).
 
         Args:
