@@ -44,7 +44,8 @@ def check(dataset: str, split: str, weights: str | Path, max_frames: int | None 
             model.conf["uncertainty"] = {k: v for k, v in t.items() if k in wide[0]}
             model.cov_scale.fill_(float(t["cov_scale"]))
         else:
-            model.conf["uncertainty"], _ = wide[0], model.cov_scale.fill_(wide[1])
+            model.conf["uncertainty"] = wide[0]
+            model.cov_scale.fill_(wide[1])
         res = run_model(model, ds, 1, True, f"{name} model")
         e = map_errors(res.T_est, res.T_gt)
         n = nees(e, res.cov_map)

@@ -230,7 +230,7 @@ def run_drift(drive: Drive, conf: dict | None = None, visual: list[dict] | None 
                            "fused_offline": _nees_mean(gt, off, off_cov),
                            "visual": _nees_mean(gt, vis, vis_cov),
                            "gps_odometry": _nees_mean(gt, traj["gps_odometry"], gps_cov)},
-             "visual_wrong_accepted": _wrong_accepted(gt, visual, eng),
+             "visual_wrong_accepted": _wrong_accepted(gt, visual, _final_decisions(eng, visual)),
              "map_offsets": {"online": eng.map_offsets(), "offline": info.pop("map_offsets", {})}}
     return DriftResult(gt, drive.gt_stamp, traj, table, n, stats, gps_cov, gps_eng.to_log(), visual, cov, off_cov)
 
@@ -241,13 +241,19 @@ def _nees_mean(gt: np.ndarray, est: np.ndarray, cov: np.ndarray) -> float:
     return float(nees(gt[ok], est[ok], cov[ok])["mean"]) if ok.any() else float("nan")
 
 
-def _wrong_accepted(gt: np.ndarray, visual: list[dict], eng: FusionEngine, limit_m: float = 1.0) -> dict:
-    """PureACL fixes more than ``limit_m`` off the truth, and how many of them fusion accepted (each fix dict
-    gains ``accepted``: fusion's final word on it, None where it never decided)."""
-    last = {d.key: d.accepted for d in eng.decisions() if d.kind == "visual"}  # the final word per fix
-    accepted = {k for k, ok in last.items() if ok}
+def _final_decisions(eng: FusionEngine, visual: list[dict]) -> dict[int, bool]:
+    """Fusion's final word on each PureACL fix (frame key -> accepted), drained from the engine; each fix dict
+    gains it as ``accepted`` (None where fusion never decided)."""
+    last = {d.key: d.accepted for d in eng.decisions() if d.kind == "visual"}
     for m in visual:
         m["accepted"] = last.get(m["key"])
+    return last
+
+
+def _wrong_accepted(gt: np.ndarray, visual: list[dict], last: dict[int, bool], limit_m: float = 1.0) -> dict:
+    """PureACL fixes more than ``limit_m`` off the truth, and how many of them fusion accepted (``last``:
+    :func:`_final_decisions`)."""
+    accepted = {k for k, ok in last.items() if ok}
     wrong = [m["key"] for m in visual if np.hypot(*(m["pose"][:2] - gt[m["key"], :2])) > limit_m]
     return {"wrong": len(wrong), "wrong_accepted": sum(k in accepted for k in wrong), "fixes": len(visual)}
 

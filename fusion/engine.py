@@ -202,10 +202,11 @@ class FusionEngine:
         z = to_gtsam(pose_map)
         cov = np.asarray(cov_map, float).reshape(3, 3)
         stamp = self.stamps[key] if key is not None else float(frame)
+        cov_in = None if cov_inlier_map is None else np.asarray(cov_inlier_map, float).reshape(3, 3)
         rec = {"type": "visual", "stamp": stamp, "key": key, "pose": [z.x(), z.y(), z.theta()],
                "cov_map": cov.tolist(), "converged": bool(converged), "quality": _plain(quality or {})}
-        if cov_inlier_map is not None:
-            rec["cov_inlier_map"] = np.asarray(cov_inlier_map, float).reshape(3, 3).tolist()
+        if cov_in is not None:
+            rec["cov_inlier_map"] = cov_in.tolist()
         self._record(rec)
         cov = cov * self.conf["visual"]["cov_scale"]
         self._counts["visual_received"] += 1
@@ -223,9 +224,8 @@ class FusionEngine:
             if pol["weight"]:
                 cov = cov / max(float(p_in), 0.05)
         m = Measurement("visual", key, stamp, z, cov, reason)
-        if pol["mixture"] and cov_inlier_map is not None and p_in is not None and reason == "ok":
-            m.extra["mixture"] = _mixture(float(p_in), cov, np.asarray(cov_inlier_map, float).reshape(3, 3)
-                                          * self.conf["visual"]["cov_scale"])
+        if pol["mixture"] and cov_in is not None and p_in is not None and reason == "ok":
+            m.extra["mixture"] = _mixture(float(p_in), cov, cov_in * self.conf["visual"]["cov_scale"])
         return self._submit(m)
 
     # decisions -----------------------------------------------------------------------------

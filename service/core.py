@@ -244,12 +244,12 @@ class VehicleProcessor:
         key = self.engine.add_frame(stamp)
         self._gps_waiting = [g for g in self._gps_waiting if g > stamp]
         recs = [{"type": "frame", "stamp": stamp, "key": key}]
+        c_in = getattr(visual, "cov_inlier_map", None)   # the mixture's inlier component, where the model has one
         if visual is not None:
             recs.append({"type": "visual", "stamp": stamp, "key": key, "pose": visual.pose.tolist(),
                          "cov_map": visual.cov_map.tolist(), "converged": bool(visual.converged),
                          "quality": visual.quality})
-            c_in = getattr(visual, "cov_inlier_map", None)
-            if c_in is not None:                  # the mixture's inlier component, for replays and smoothing
+            if c_in is not None:                  # journaled for replays and smoothing
                 recs[-1]["cov_inlier_map"] = np.asarray(c_in, float).tolist()
         self.journal.append(self.name, *recs)
         self.clock.accept("frame", stamp)
@@ -257,8 +257,7 @@ class VehicleProcessor:
         self.n_sets += 1
         outs = []
         if visual is not None:
-            gate = self.engine.add_visual(key, visual.pose, visual.cov_map, visual.converged, visual.quality,
-                                          getattr(visual, "cov_inlier_map", None))
+            gate = self.engine.add_visual(key, visual.pose, visual.cov_map, visual.converged, visual.quality, c_in)
             outs.append(Output("pose/visual", self._visual_body(stamp, visual, T_init, gate)))
         else:
             self.counters["frames_without_prior"] += 1
