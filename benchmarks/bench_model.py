@@ -168,6 +168,20 @@ JSON_KEYS = {"whole frame (localize), satellite features reused": "frame_reuse_m
              "PyTorch path: LM": "lm_torch_ms", "PyTorch path: basin": "basin_torch_ms"}
 
 
+def rig_model(checkpoint: str | None, shipped_rig: str | None) -> tuple[PureACL, str]:
+    """The model to time and what it is: ``checkpoint``, the shipped weights of ``shipped_rig``
+    (``front``/``surround``) or the default config."""
+    from pureacl.model import load_model
+    from pureacl.model.api import checkpoint_path
+
+    if shipped_rig is not None:
+        path = checkpoint_path(None, shipped_rig)
+        return load_model(path), str(path.name)
+    if checkpoint:
+        return load_model(checkpoint), checkpoint
+    return PureACL().eval(), "default config"
+
+
 def json_figures(res: dict[str, tuple[float, float, float]]) -> dict[str, float]:
     """Best wall ms per stage under the stable keys of :data:`JSON_KEYS` (the first LM row: the
     keypoints found), and the best process CPU ms under ``<key minus _ms>_cpu_ms`` (less
@@ -252,21 +266,25 @@ def main() -> None:
     ap.add_argument("--write", action="store_true")
     ap.add_argument("--json", default=None, help="write every figure here under stable keys "
                     "(front.frame_ms, front.lm_ms, ..., surround.*, gauge_us)")
-    ap.add_argument("--checkpoint", default=None, help="time this checkpoint's model (default: the default config)")
+    ap.add_argument("--checkpoint", default=None, help="time this checkpoint's model on both rigs (default: the "
+                    "default config)")
+    ap.add_argument("--shipped", action="store_true", help="time each rig with its shipped weights and settings "
+                    "(pureacl_front.pt on the front camera, pureacl_surround.pt on the 4-camera rig)")
     ap.add_argument("--no-tune-malloc", action="store_true",
                     help="leave glibc malloc as it is (pureacl.runtime.tune_malloc: what the pureacl commands set)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     malloc = {} if args.no_tune_malloc else (malloc_settings() if tune_malloc() else {})
-    if args.checkpoint:
-        from pureacl.model import load_model
-
-        model = load_model(args.checkpoint)
-    else:
-        model = PureACL().eval()
+    if args.shipped and args.checkpoint:
+        ap.error("--shipped and --checkpoint exclude each other")
+    built = {name: rig_model(args.checkpoint, name.split()[0] if args.shipped else None) for name in RIGS}
+    models = {name: m for name, (m, _) in built.items()}
+    checkpoints = {name.split()[0]: ck for name, (_, ck) in built.items()}
+    model = models[next(iter(RIGS))]
     with torch.inference_mode():  # builds the LM kernels on first use
         kernels = lm_fast.kernels_for_maps(torch.zeros(1), model.conf["optimizer"]["backend"])
     figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint,
+                     "checkpoints": checkpoints,
                      "lm_backend": "cpp" if kernels is not None else "torch", "malloc": malloc}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
@@ -275,11 +293,12 @@ def main() -> None:
              f"load average {load:.1f} at the start; glibc malloc "
              + (f"tuned ({malloc['mmap_mb']} MiB mmap / {malloc['trim_mb']} MiB trim threshold, "
                 "pureacl.runtime.tune_malloc)" if malloc else "as it is (`--no-tune-malloc` or not glibc)"),
-             f"- parameters: {num_parameters(model):,} ({args.checkpoint or 'default config'}); LM backend: "
+             f"- parameters: {num_parameters(model):,} ({', '.join(f'{k}: {v}' for k, v in checkpoints.items())}); "
+             "LM backend: "
              f"{figures['lm_backend']} (`optimizer.backend` / `$PUREACL_LM_BACKEND`; the 'PyTorch path' rows force "
              "`torch`)", ""]
     for name, (N, W, H) in RIGS.items():
-        runs = [bench_rig(model, make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
+        runs = [bench_rig(models[name], make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
         res = {k: tuple(min(r[k][i] for r in runs) for i in range(3)) for k in runs[0]}
         figures[name.split()[0]] = json_figures(res)
         lines += [f"| {name} | best wall ms | median wall ms | best CPU ms |", "| --- | --- | --- | --- |"]

@@ -77,7 +77,8 @@ def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: 
         cameras, sat_camera = Camera(cameras.data[None]), OrthoCamera(sat_camera.data[None])
         T_cam2body, T_init = Pose3(T_cam2body.R[None], T_cam2body.t[None]), Pose2(T_init.data[None])
     was_training = model.training
-    model.eval()
+    if was_training:  # (Module.eval walks every submodule: ~0.6 ms a frame when it changes nothing)
+        model.eval()
     try:
         batch = {"images": images, "cameras": cameras, "T_cam2body": T_cam2body, "sat_image": sat_image,
                  "sat_camera": sat_camera, "T_init": T_init}
@@ -87,7 +88,8 @@ def localize(model: PureACL, images: torch.Tensor, cameras: Camera, T_cam2body: 
             batch["tracking"] = True
         pred = model(batch)
     finally:
-        model.train(was_training)
+        if was_training:
+            model.train()
     diag = diagnostics_of(pred, images.shape[0], images.shape[1]) if diagnostics else None
     return LocalizationResult(pred["pose"], pred["cov_map"], pred["cov_body"], pred["quality"], diag)
 

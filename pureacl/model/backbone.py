@@ -92,6 +92,9 @@ class UNet(nn.Module):
         Without gradient recording on a CPU the convolutions run channels-last (about 30 % faster per
         frame on one core, equal to float tolerance); the outputs are contiguous either way."""
         if not torch.is_grad_enabled() and x.device.type == "cpu":
+            kernels = _glue_kernels(x)
+            if kernels is not None:
+                return self._forward_fused(x, kernels)
             x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.encoder:
@@ -110,6 +113,48 @@ class UNet(nn.Module):
             O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
             out.append(LevelOutput(feat, conf[:, 0], O))
         return out
+
+
+    def _forward_fused(self, x: torch.Tensor, kernels) -> list[LevelOutput]:
+        """:meth:`forward` on a CPU without gradients, channels-last, with the glue between the convolutions
+        fused (``csrc/unet_kernels.cpp``: GroupNorm + ReLU in place, upsampling written into the skip
+        concatenation, the unit features written channels-first). Equal to the module path to float rounding."""
+        x = x.contiguous(memory_format=torch.channels_last)
+        skips = []
+        for stage in self.encoder:
+            for block in stage:
+                x = _block_fused(block, x, kernels)
+            skips.append(x)
+        dec = {len(skips) - 1: skips[-1]}
+        y = skips[-1]
+        for i in range(len(skips) - 2, self.min_stage - 1, -1):
+            y = _block_fused(self.decoder[str(i)], kernels.upsample_cat(y, skips[i]), kernels)
+            dec[i] = y
+        out = []
+        for k, fh, ch in zip(self.out_stages, self.feat_heads, self.conf_heads):
+            feat = kernels.unit_channels_nchw(fh(dec[k]).contiguous(memory_format=torch.channels_last))
+            conf = torch.sigmoid(-ch(dec[k])).contiguous()
+            O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
+            out.append(LevelOutput(feat, conf[:, 0], O))
+        return out
+
+
+def _glue_kernels(x: torch.Tensor):
+    """The compiled module with the U-Net's glue kernels where they apply to ``x`` (see
+    :func:`pureacl.model.lm_fast.kernels_for_maps`: ``$PUREACL_LM_BACKEND=torch`` turns them off), else None."""
+    from . import lm_fast
+
+    return lm_fast.kernels_for_maps(x, "auto")
+
+
+def _block_fused(block: nn.Sequential, x: torch.Tensor, kernels) -> torch.Tensor:
+    """One ``conv -> norm -> ReLU`` block of :func:`_conv` on a channels-last ``x``; GroupNorm and the ReLU
+    in one in-place kernel."""
+    conv, norm, _ = block
+    y = conv(x).contiguous(memory_format=torch.channels_last)
+    if isinstance(norm, nn.GroupNorm):
+        return kernels.group_norm_relu_(y, norm.num_groups, norm.weight, norm.bias, norm.eps)
+    return F.relu(norm(y))
 
 
 def unit_channels(x: torch.Tensor) -> torch.Tensor:

@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-SOURCE = Path(__file__).resolve().parent / "csrc" / "lm_kernels.cpp"
+SOURCES = [Path(__file__).resolve().parent / "csrc" / name for name in ("lm_kernels.cpp", "unet_kernels.cpp")]
 BACKENDS = ("auto", "cpp", "torch")
 ROBUST = {"l2": 0, "cauchy": 1, "huber": 2}
 _lock = threading.Lock()
@@ -108,7 +108,7 @@ def extension(required: bool = False):
                 log.info("loading the LM C++ kernels from %s (the first build takes about a minute)", out)
                 flags = ["-O3", "-fopenmp-simd", *ARCH_FLAGS.get(cpu_capability(), [])]
                 with build_guard(out):
-                    _state["module"] = load("pureacl_lm_kernels", [str(SOURCE)], extra_cflags=flags,
+                    _state["module"] = load("pureacl_lm_kernels", [str(p) for p in SOURCES], extra_cflags=flags,
                                             build_directory=str(out), verbose=False)
             except Exception as e:  # no compiler, no ninja, no Python headers, ...
                 _state["error"] = e

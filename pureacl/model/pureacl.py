@@ -53,7 +53,7 @@ class PureACL(nn.Module):
         self.conf = merge_strict(self.default_conf, conf or {})
         bb, c = self.conf["backbone"], self.conf
         self.num_levels = len(bb["output_strides"])
-        self._ground_emb_cache: dict[tuple, torch.Tensor] = {}   # inference only (_ground_embedding)
+        self._ground_emb_cache: dict[tuple, torch.Tensor] = {}   # inference only (_calibration_cached)
         self.backbone = UNet(6 if c["embedding"]["enabled"] else 3, bb["encoder_channels"], bb["first_stride"],
                              bb["output_strides"], bb["feature_dims"],
                              2 if c["confidence"]["mode"] == "dual" else 1, bb["norm"])
@@ -135,19 +135,26 @@ class PureACL(nn.Module):
         return self.backbone(grd_in)
 
     def _ground_embedding(self, cameras: Camera, T_cam2body: Pose3, H: int, W: int) -> torch.Tensor:
-        """``[B, N, 3, H, W]`` :func:`ground_embedding`. It depends on the calibration alone, so without gradients
-        the last few are kept, keyed by their exact values (a rig's frames reuse one: ~3.5 ms per front frame)."""
+        """``[B, N, 3, H, W]`` :func:`ground_embedding`, kept per calibration (:meth:`_calibration_cached`:
+        ~3.5 ms per front frame)."""
         e = self.conf["embedding"]
+        return self._calibration_cached(("embedding", H, W, e["max_distance"], e["no_ground_value"]), cameras,
+                                        T_cam2body, lambda: ground_embedding(cameras, T_cam2body, H, W,
+                                                                             e["max_distance"], e["no_ground_value"]))
+
+    def _calibration_cached(self, what: tuple, cameras: Camera, T_cam2body: Pose3, compute) -> torch.Tensor:
+        """``compute()``, a tensor that depends on the calibration alone (and on ``what``): without gradients
+        the last few are kept, keyed by ``what`` and the exact calibration values (a rig's frames reuse one);
+        with gradients it is computed every time."""
         if torch.is_grad_enabled():
-            return ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
-        key = (H, W, e["max_distance"], e["no_ground_value"], str(cameras.data.device), cameras.data.dtype,
-               torch.is_inference_mode_enabled(), *(t.detach().cpu().numpy().tobytes()
-                                                    for t in (cameras.data, T_cam2body.R, T_cam2body.t)))
+            return compute()
+        key = (*what, str(cameras.data.device), cameras.data.dtype, torch.is_inference_mode_enabled(),
+               *(t.detach().cpu().numpy().tobytes() for t in (cameras.data, T_cam2body.R, T_cam2body.t)))
         cache = self._ground_emb_cache
         if key not in cache:
-            if len(cache) >= 4:
+            if len(cache) >= 8:
                 cache.pop(next(iter(cache)))
-            cache[key] = ground_embedding(cameras, T_cam2body, H, W, e["max_distance"], e["no_ground_value"])
+            cache[key] = compute()
         return cache[key]
 
     def satellite_levels(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2):
@@ -174,7 +181,9 @@ class PureACL(nn.Module):
         Tc = Pose3(T_cam2body.R.flatten(0, 1), T_cam2body.t.flatten(0, 1))
         C = merged_confidence([lv.V for lv in grd], [lv.O for lv in grd])
         with torch.no_grad():
-            mask = candidate_mask(cams, Tc, in_size, tuple(C.shape[-2:]), k["max_distance"])
+            size = tuple(C.shape[-2:])
+            mask = self._calibration_cached(("candidates", *in_size, *size, k["max_distance"]), cams, Tc,
+                                            lambda: candidate_mask(cams, Tc, in_size, size, k["max_distance"]))
             kp = detect_keypoints(C.detach(), mask, cams, Tc, in_size, k["num_per_camera"], k["patch_size"],
                                   k["mode"])
         return C, kp

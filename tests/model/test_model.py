@@ -331,7 +331,7 @@ def test_ground_embedding_is_reused_only_for_the_same_calibration(build):
         assert not torch.equal(a, b)
         for i in range(6):  # bounded: a few calibrations kept
             model._ground_embedding(Camera(cams.data * (1 + 0.01 * (i + 1))), Tc, 128, 192)
-        assert len(model._ground_emb_cache) <= 4
+        assert len(model._ground_emb_cache) <= 8
     with torch.enable_grad():  # training: computed every time, never a kept tensor
         assert model._ground_embedding(cams, Tc, 128, 192) is not a
 

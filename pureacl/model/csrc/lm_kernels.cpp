@@ -1,4 +1,5 @@
 // Fused CPU kernels of the inference LM (pureacl/model/lm_fast.py): one call runs a whole level.
+// (The module also registers the U-Net's inference glue of unet_kernels.cpp, built with it.)
 //
 // The maths is that of pureacl/model/optimizer.py (make_sat_level, ReducedSystem, lm_solve,
 // optimize_level, covariance, grid_costs) with grad_mode='central': the residual of point p is
@@ -469,9 +470,18 @@ std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, cons
   return {cost, count};
 }
 
+// unet_kernels.cpp
+torch::Tensor group_norm_relu_(torch::Tensor x, int64_t G, const torch::Tensor& weight, const torch::Tensor& bias,
+                               double eps);
+torch::Tensor upsample_cat(const torch::Tensor& y, const torch::Tensor& skip);
+torch::Tensor unit_channels_nchw(const torch::Tensor& f);
+
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("sat_level", &sat_level, "channels-last satellite maps of one level (optimizer.make_sat_level)");
   m.def("lm_level", &lm_level, "LM loop of one level (optimizer.optimize_level)");
   m.def("lm_sums", &lm_sums, "Gauss-Newton sums at a pose (H, g, sum W s, sum w rho, n)");
   m.def("grid_costs", &grid_costs, "mean robust cost over a pose grid (optimizer.grid_costs)");
+  m.def("group_norm_relu_", &group_norm_relu_, "in place relu(group_norm(x)) of a channels-last tensor");
+  m.def("upsample_cat", &upsample_cat, "channels-last cat([bilinear upsample of y to skip's size, skip], 1)");
+  m.def("unit_channels_nchw", &unit_channels_nchw, "channels-last features -> unit norm over C, channels-first");
 }
