@@ -24,7 +24,7 @@ from pureacl.geometry import GeoOrigin
 from .journal import Journal
 from .localizer import Localizer
 from .protocol import BadInput, ErrorCode, FrameError, GpsMsg, InternalError, OdomMsg, OdomPoseMsg, ServiceError
-from .provisional import ProvisionalPose
+from .provisional import ProvisionalPose, ReceiverNoise
 
 if TYPE_CHECKING:  # gtsam only where an engine is built (service.factories)
     from fusion.engine import FusionEngine
@@ -77,16 +77,19 @@ class VehicleProcessor:
             from the journal (the failing measurement is dropped and reported as ``internal``).
         startup_prior: ``(max_sigma_xy m, max_sigma_yaw rad)``: before fusion's start-up, PureACL runs from
             the provisional pose (GPS + odometry) when its standard deviations are within these; None: never.
+        receiver: the GPS receiver's error model for the provisional heading (:class:`ReceiverNoise`); None:
+            each fix's reported sigma.
     """
 
     def __init__(self, name: str, engine: FusionEngine, localizer: Localizer, origin: GeoOrigin, journal: Journal,
                  max_future_s: float = 60.0, visual_every: int = 1,
                  engine_factory: Callable[[], FusionEngine] | None = None,
-                 startup_prior: tuple[float, float] | None = None):
+                 startup_prior: tuple[float, float] | None = None, receiver: ReceiverNoise | None = None):
         self.name, self.engine, self.localizer, self.origin, self.journal = name, engine, localizer, origin, journal
         self.visual_every = max(1, int(visual_every))
         self.startup_prior = startup_prior
-        self.provisional = ProvisionalPose()
+        self.receiver = receiver
+        self.provisional = ProvisionalPose(receiver=receiver)
         self.n_sets = 0  # camera sets added (journaled ones included); GPS anchor frames are not sets
         self._gps_waiting: list[float] = []  # stamps of GPS fixes newer than the newest frame
         self.engine_factory = engine_factory
@@ -170,7 +173,7 @@ class VehicleProcessor:
         self.engine = self.engine_factory()
         self.clock = StreamClock(self.clock.max_future_s)
         self.n_frames, self.n_sets, self._key_map, self._gps_waiting = 0, 0, {}, []
-        self.provisional = ProvisionalPose()
+        self.provisional = ProvisionalPose(receiver=self.receiver)
         self.pending += self.restore()
         self.counters["engine_rebuilds"] += 1
         return InternalError(f"fusion failed ({type(err).__name__}: {err}); the measurement was dropped and the "

@@ -19,6 +19,7 @@ from pureacl.model import FrameLocalizer, rig_for
 from .core import VehicleProcessor
 from .journal import Journal
 from .localizer import Localizer, ModelLocalizer, patch_geometry
+from .provisional import ReceiverNoise
 from .vehicles import VehicleSetup, open_vehicle_map
 
 if TYPE_CHECKING:  # gtsam is imported only when an engine is built: replay, echo and healthcheck need none
@@ -68,9 +69,24 @@ def build_processor(name: str, setup: VehicleSetup, conf: dict[str, Any], journa
     offline reference (:func:`service.offline.process_drive`) uses the same construction."""
     make_engine = _bind(engine_factory or default_engine_factory, name, setup, conf)
     sp = conf["localizer"]["startup_prior"]
-    return VehicleProcessor(name, make_engine(), (localizer_factory or default_localizer_factory)(name, setup, conf),
+    engine = make_engine()
+    return VehicleProcessor(name, engine, (localizer_factory or default_localizer_factory)(name, setup, conf),
                             setup.origin, journal, conf["limits"]["max_future_s"], conf["localizer"]["every_n"],
-                            make_engine, None if sp is None else (sp["max_sigma_xy"], sp["max_sigma_yaw"]))
+                            make_engine, None if sp is None else (sp["max_sigma_xy"], sp["max_sigma_yaw"]),
+                            receiver_noise(setup.gps_white_sigma_m, getattr(engine, "conf", {}).get("states")))
+
+
+def receiver_noise(white_sigma_m: float | None, states: dict | None) -> ReceiverNoise | None:
+    """The GPS receiver's error model for the provisional heading: its white noise (None: unknown, so None)
+    plus the slow errors fusion models as states (``states.gps_bias*``, ``gps_multipath*``)."""
+    if white_sigma_m is None:
+        return None
+    st, slow = states or {}, []
+    if st.get("gps_bias"):
+        slow.append((float(st["gps_bias_sigma"]), float(st["gps_bias_tau_s"])))
+    if float(st.get("gps_multipath_sigma", 0.0)) > 0:
+        slow.append((float(st["gps_multipath_sigma"]), float(st["gps_multipath_tau_s"])))
+    return ReceiverNoise(float(white_sigma_m), tuple(slow))
 
 
 def _bind(factory: EngineFactory, name: str, setup: VehicleSetup, conf: dict[str, Any]) -> Callable[[], FusionEngine]:

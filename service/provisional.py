@@ -7,7 +7,12 @@ come from here:
 - odometry (forward speed, yaw rate) is dead-reckoned in its own frame ``dr`` (held readings);
 - with two or more GPS fixes whose dead-reckoned positions spread enough, a 2-D rotation + translation
   maps ``dr`` to the map (least squares); its yaw variance is ``sigma_gps**2 / sum |q_i - q_mean|**2``
-  plus the heading drift of the dead reckoning over the fixes' span;
+  plus the heading drift of the dead reckoning over the fixes' span. ``sigma_gps`` is each fix's reported
+  sigma, as if the whole error of every fix were independent of the others' (conservative), unless the
+  receiver's error model is known (:class:`ReceiverNoise`): then the white part of the error enters that
+  way and each slowly varying part (a bias, multipath) only through its change over the fixes' span,
+  ``2 sigma_k**2 (1 - exp(-T / tau_k)) / L**2`` for a span of T seconds and L metres (an error common to
+  the fixes moves the fit, it does not turn it);
 - otherwise the heading is unknown (yaw 0, variance ``pi**2 / 3``, that of a uniform angle) and the
   position is the newest fix, its variance grown by the square of the distance driven since;
 - before any fix the position is unknown too: the ENU origin with variance :data:`UNKNOWN_VAR` m².
@@ -29,6 +34,23 @@ UNIFORM_YAW_VAR = math.pi ** 2 / 3  # rad²: a heading uniform on the circle
 MAX_YAW_SIGMA = 0.5  # rad: a fitted heading less certain than this is treated as unknown
 
 
+@dataclass(frozen=True)
+class ReceiverNoise:
+    """A GPS receiver's error model for the provisional heading: white noise of ``white_sigma`` m per axis plus
+    first-order Gauss-Markov processes ``(sigma m, tau s)`` (fusion's GPS states: bias, multipath)."""
+
+    white_sigma: float
+    slow: tuple[tuple[float, float], ...] = ()
+
+    def heading_var(self, spread: float, span_s: float, length_m: float) -> float:
+        """Variance (rad²) of the heading fitted to fixes whose dead-reckoned positions spread ``spread``
+        (sum of squared distances to their mean, m²) over ``span_s`` seconds and ``length_m`` metres."""
+        var = self.white_sigma ** 2 / spread
+        for sigma, tau in self.slow:
+            var += 2.0 * sigma ** 2 * -math.expm1(-span_s / tau) / max(length_m, 1e-6) ** 2
+        return var
+
+
 @dataclass
 class _Fix:
     stamp: float
@@ -44,9 +66,11 @@ class ProvisionalPose:
 
     Args:
         max_fixes: newest fixes used for the alignment.
+        receiver: the GPS receiver's error model for the heading fit; None: each fix's reported sigma.
     """
 
-    def __init__(self, max_fixes: int = 20, history: int = 4096):
+    def __init__(self, max_fixes: int = 20, history: int = 4096, receiver: ReceiverNoise | None = None):
+        self.receiver = receiver
         # dead-reckoning states at the odometry stamps: (t, [x, y, heading], distance, heading variance,
         # held reading (v, w, var_v, var_w)); a query at any stamp starts from the newest state before it
         self.states: deque[tuple[float, np.ndarray, float, float, tuple[float, float, float, float]]] = \
@@ -94,7 +118,7 @@ class ProvisionalPose:
         for f in fixes:  # dead reckoning at each fix, from the odometry known now (any arrival order)
             xf, f.s, f.var_th = self._advance(f.stamp, t)
             f.q = xf[:2]
-        aligned = _align(fixes)
+        aligned = _align(fixes, self.receiver)
         if aligned is not None:
             theta, t, var_theta, var_pos, q_mean = aligned
             c, si = math.cos(theta), math.sin(theta)
@@ -124,9 +148,12 @@ class ProvisionalPose:
         return x, s0 + abs(v) * dt, var0 + var_w * dt * dt
 
 
-def _align(fixes: list[_Fix]) -> tuple[float, np.ndarray, float, float, np.ndarray] | None:
+def _align(fixes: list[_Fix], receiver: ReceiverNoise | None = None
+           ) -> tuple[float, np.ndarray, float, float, np.ndarray] | None:
     """Rotation, translation, yaw variance, position variance and dr centroid mapping dr to the map
-    (least squares over the fixes), or None when the fixes do not fix the heading well enough."""
+    (least squares over the fixes), or None when the fixes do not fix the heading well enough. The yaw
+    variance from the receiver's error model where given (:class:`ReceiverNoise`), else from the fixes'
+    reported variances taken as independent."""
     if len(fixes) < 2:
         return None
     q = np.array([f.q for f in fixes])
@@ -138,7 +165,12 @@ def _align(fixes: list[_Fix]) -> tuple[float, np.ndarray, float, float, np.ndarr
     if spread <= 0:
         return None
     theta = math.atan2(float(np.sum(qc[:, 0] * pc[:, 1] - qc[:, 1] * pc[:, 0])), float(np.sum(qc * pc)))
-    var_theta = var / spread + (fixes[-1].var_th - fixes[0].var_th)
+    drift = fixes[-1].var_th - fixes[0].var_th
+    if receiver is None:
+        var_theta = var / spread + drift
+    else:
+        var_theta = receiver.heading_var(spread, fixes[-1].stamp - fixes[0].stamp,
+                                         float(np.linalg.norm(q[-1] - q[0]))) + drift
     if var_theta > MAX_YAW_SIGMA ** 2:
         return None
     c, s = math.cos(theta), math.sin(theta)

@@ -71,6 +71,11 @@ class VehicleSection(_Section):
     origin: OriginSection | None = None  # of the local ENU map frame; None: the calibration's, else the map's centre
     # this vehicle's map: a source (path or URL) or {source, zoom}; None: top-level tiles, else the drive's
     tiles: PathLike | VehicleTiles | None = None
+    # the GPS receiver's white (fix-to-fix) noise, m per axis, where its datasheet states it: the provisional
+    # heading before start-up then uses the receiver's error model (this white part, plus the slow errors of
+    # fusion's GPS states only through their change over the fixes' span); None: every fix's reported sigma
+    # taken as independent noise (conservative: a slow bias does not turn the fitted heading)
+    gps_white_sigma_m: float | None = Field(None, gt=0.0)
 
 
 class TilesSection(_Section):

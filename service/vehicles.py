@@ -39,6 +39,7 @@ class VehicleSetup:
     tiles: Path | str | None  # map source: XYZ folder, .mbtiles, GeoTIFF, or URL template
     zoom: int | None
     drive_dir: Path | None = None  # folder of the calibration meta.json, when it is a drive log
+    gps_white_sigma_m: float | None = None  # the receiver's white noise (VehicleSection.gps_white_sigma_m)
 
 
 def _camera_entries(cams: Any) -> dict[str, dict]:
@@ -159,7 +160,9 @@ def load_vehicle_setup(vconf: dict, conf: dict) -> VehicleSetup:
     source, zoom = _map_spec(vconf, conf, meta)
     tiles = _resolve(source, base) if source else None
     is_drive = bool(vconf.get("calibration")) and Path(vconf["calibration"]).suffix.lower() == ".json"
-    setup = VehicleSetup(rig, GeoOrigin(0.0, 0.0), tiles, zoom, base if is_drive else None)
+    white = vconf.get("gps_white_sigma_m")
+    setup = VehicleSetup(rig, GeoOrigin(0.0, 0.0), tiles, zoom, base if is_drive else None,
+                         None if white is None else float(white))
     setup.origin = _origin(vconf.get("origin") or meta.get("origin"), setup, conf)
     return setup
 

@@ -240,7 +240,7 @@ def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journ
     threads = max(1, min(int(sc["threads"]), os.cpu_count() or 1))
     return load_service_config(update={
         "zenoh": client_conf(listen=[endpoint], mode="peer", multicast_scouting=False),
-        "prefix": PREFIX, "vehicles": {VEHICLE: {"calibration": str(drive / "meta.json")}},
+        "prefix": PREFIX, "vehicles": {VEHICLE: {"calibration": str(drive / "meta.json"), **_receiver(sc, drive)}},
         "localizer": {"kind": "model", "checkpoint": str(checkpoint), "threads": threads,
                       "sat_size": int(sc["sat_size"]), "every_n": int(sc["every_n"]),
                       "sat_reuse_m": float(sc["sat_reuse_m"]),
@@ -248,6 +248,15 @@ def service_conf(conf: dict, drive: Path, checkpoint: Path, endpoint: str, journ
                       {"max_sigma_xy": float(sc["startup_prior"][0]), "max_sigma_yaw": float(sc["startup_prior"][1])}},
         "journal": {"path": str(journal)}, "sync": {"odom_wait_s": float(sc["odom_wait_s"])},
         "fusion": _fusion_conf(sc, drive)})
+
+
+def _receiver(sc: dict, drive: Path) -> dict:
+    """The vehicle's GPS receiver white noise from the drive's noise spec where ``service.sensor_spec``
+    (meta.json ``noise.gps.white_sigma_m``), for the provisional heading before start-up."""
+    if not sc["sensor_spec"]:
+        return {}
+    gps = (json.loads((drive / "meta.json").read_text()).get("noise") or {}).get("gps") or {}
+    return {"gps_white_sigma_m": float(gps["white_sigma_m"])} if gps.get("white_sigma_m") else {}
 
 
 def _fusion_conf(sc: dict, drive: Path) -> dict:

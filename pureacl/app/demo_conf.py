@@ -62,7 +62,8 @@ class DemoServiceConf:
     # fusion.engine.default_conf overrides; a short drive: the whole graph
     fusion: dict[str, Any] = field(default_factory=lambda: {"mode": "full"})
     # the engine takes the drive's sensor error models (meta.json noise: the GPS receiver's bias and multipath,
-    # the odometry's), where fusion does not set them, as `pureacl drift` does (fusion.drift.sensor_spec)
+    # the odometry's), where fusion does not set them, as `pureacl drift` does (fusion.drift.sensor_spec), and
+    # the receiver's white noise for the provisional heading before start-up (vehicles.*.gps_white_sigma_m)
     sensor_spec: bool = True
 
 

@@ -27,7 +27,8 @@ service:
       enabled: true         # a constant shift per town of sigma 0.3 m per axis (sim misregistration_m), as
       prior_sigma_m: 0.3    # GPS's cov describes its receiver (docs/RESULTS.md "Map misregistration as a state")
   sensor_spec: true         # and the drive's sensor error models (meta.json noise: GPS bias and multipath,
-                            # odometry) where fusion does not set them, as `pureacl drift` (fusion.drift.sensor_spec)
+                            # odometry) where fusion does not set them, as `pureacl drift` (fusion.drift.sensor_spec),
+                            # and the receiver's white noise for the provisional heading (gps_white_sigma_m)
 replay:
   rate: 1.0                 # times real time (0: as fast as possible); the service drops frames it cannot keep up with
   encoding: png             # send the simulator's PNG files as they are
