@@ -1,6 +1,8 @@
 """Per-frame CPU latency of the PureACL model at the default size, by stage.
 
-Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [--runs 3] [--write]``.
+Run: ``.venv/bin/python -m benchmarks.bench_model [--threads 1] [--repeats 15] [--runs 3] [--write]
+[--json OUT] [--checkpoint CK | --default-config]``: by default each rig runs with its shipped weights and
+settings (the front camera with ``pureacl_front.pt``, the 4-camera rig with ``pureacl_surround.pt``).
 ``--write`` replaces the "## Model ..." section of docs/BENCHMARKS.md with the results.
 """
 
@@ -42,7 +44,13 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "BENCHMARKS.md"
 NOTES = """\
 Where the time goes
 - Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
-  patch). Its cost scales with `backbone.encoder_channels` and the input sizes.
+  patch). Its cost scales with `backbone.encoder_channels` and the input sizes. Without gradients
+  its convolutions run channels-last and the glue between them is fused in C++
+  (`csrc/unet_kernels.cpp`: GroupNorm + ReLU in place, upsampling into the skip concatenation, the
+  unit features written channels-first); what is left is the convolutions, near the core's peak.
+- Rigs: by default each runs with its shipped weights and settings (front: `pureacl_front.pt`,
+  1024 keypoints, basin search on; 4 cameras: `pureacl_surround.pt`, 192x128, 256 keypoints per
+  camera, no basin search); `--checkpoint CK` times one checkpoint on both.
 - LM (target 3 x 20 iterations <= 5 ms): without gradients (`localize`, eval) a whole level
   is one call of a fused C++ kernel (`pureacl/model/lm_fast.py`, `csrc/lm_kernels.cpp`): per
   iteration and point one bilinear lookup of the 3D+1 stacked channels read channels-last, the
@@ -266,18 +274,18 @@ def main() -> None:
     ap.add_argument("--write", action="store_true")
     ap.add_argument("--json", default=None, help="write every figure here under stable keys "
                     "(front.frame_ms, front.lm_ms, ..., surround.*, gauge_us)")
-    ap.add_argument("--checkpoint", default=None, help="time this checkpoint's model on both rigs (default: the "
-                    "default config)")
-    ap.add_argument("--shipped", action="store_true", help="time each rig with its shipped weights and settings "
-                    "(pureacl_front.pt on the front camera, pureacl_surround.pt on the 4-camera rig)")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument("--checkpoint", default=None, help="time this checkpoint's model on both rigs")
+    which.add_argument("--shipped", action="store_true", help="time each rig with its shipped weights and settings "
+                       "(pureacl_front.pt on the front camera, pureacl_surround.pt on the 4-camera rig): the default")
+    which.add_argument("--default-config", action="store_true", help="time an untrained model of the default config")
     ap.add_argument("--no-tune-malloc", action="store_true",
                     help="leave glibc malloc as it is (pureacl.runtime.tune_malloc: what the pureacl commands set)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     malloc = {} if args.no_tune_malloc else (malloc_settings() if tune_malloc() else {})
-    if args.shipped and args.checkpoint:
-        ap.error("--shipped and --checkpoint exclude each other")
-    built = {name: rig_model(args.checkpoint, name.split()[0] if args.shipped else None) for name in RIGS}
+    shipped = not (args.checkpoint or args.default_config)
+    built = {name: rig_model(args.checkpoint, name.split()[0] if shipped else None) for name in RIGS}
     models = {name: m for name, (m, _) in built.items()}
     checkpoints = {name.split()[0]: ck for name, (_, ck) in built.items()}
     model = models[next(iter(RIGS))]

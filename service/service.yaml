@@ -13,6 +13,8 @@ vehicles:
   car1:
     # cameras + ENU origin + tile folder of a drive (here: a cross-area test drive of `pureacl sim --out data/sim_front`)
     calibration: data/sim_front/logs/2030_01_09_drive_0000_sync/meta.json
+    gps_white_sigma_m: null  # the receiver's white noise (m), e.g. 0.8: the provisional heading before start-up
+                             # from its error model; null: each fix's reported sigma taken as independent
 tiles:
   folder: null               # null: from each vehicle's calibration file
   zoom: null
