@@ -55,7 +55,8 @@ class UNet(nn.Module):
     """
 
     def __init__(self, in_channels: int, encoder_channels: list[int], first_stride: int,
-                 output_strides: list[int], feature_dims: list[int], num_confidences: int, norm: str):
+                 output_strides: list[int], feature_dims: list[int], num_confidences: int, norm: str,
+                 head_extra: int = 0):
         super().__init__()
         if len(output_strides) != len(feature_dims):
             raise ValueError("output_strides and feature_dims must have the same length")
@@ -78,23 +79,26 @@ class UNet(nn.Module):
         self.decoder = nn.ModuleDict({
             str(i): _conv(encoder_channels[i + 1] + encoder_channels[i], encoder_channels[i], 1, norm)
             for i in range(self.min_stage, len(encoder_channels) - 1)})
-        self.feat_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k], d, 1)
+        self.head_extra = head_extra   # extra head input channels (forward's head_inputs; zeros when not given)
+        self.feat_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k] + head_extra, d, 1)
                                         for k, d in zip(self.out_stages, feature_dims))
-        self.conf_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k], num_confidences, 3, 1, 1)
+        self.conf_heads = nn.ModuleList(nn.Conv2d(encoder_channels[k] + head_extra, num_confidences, 3, 1, 1)
                                         for k in self.out_stages)
         for head in self.conf_heads:  # sigmoid(-0) = 0.5 everywhere at initialisation
             nn.init.zeros_(head.weight)
             nn.init.zeros_(head.bias)
 
-    def forward(self, x: torch.Tensor) -> list[LevelOutput]:
-        """``x [B, C_in, H, W]`` -> one :class:`LevelOutput` per output stride, coarse to fine.
+    def forward(self, x: torch.Tensor, head_inputs: list[torch.Tensor] | None = None) -> list[LevelOutput]:
+        """``x [B, C_in, H, W]`` -> one :class:`LevelOutput` per output stride, coarse to fine. ``head_inputs``:
+        with ``head_extra`` > 0, ``[B, head_extra, h, w]`` per output level appended to the heads' input (zeros
+        when None).
 
         Without gradient recording on a CPU the convolutions run channels-last (about 30 % faster per
         frame on one core, equal to float tolerance); the outputs are contiguous either way."""
         if not torch.is_grad_enabled() and x.device.type == "cpu":
             kernels = _glue_kernels(x)
             if kernels is not None:
-                return self._forward_fused(x, kernels)
+                return self._forward_fused(x, kernels, head_inputs)
             x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.encoder:
@@ -107,15 +111,25 @@ class UNet(nn.Module):
             y = self.decoder[str(i)](torch.cat([y, skips[i]], 1))
             dec[i] = y
         out = []
-        for k, fh, ch in zip(self.out_stages, self.feat_heads, self.conf_heads):
-            feat = unit_channels(fh(dec[k])).contiguous()
-            conf = torch.sigmoid(-ch(dec[k])).contiguous()
+        for i, (k, fh, ch) in enumerate(zip(self.out_stages, self.feat_heads, self.conf_heads)):
+            h_in = self._head_input(dec[k], head_inputs, i)
+            feat = unit_channels(fh(h_in)).contiguous()
+            conf = torch.sigmoid(-ch(h_in)).contiguous()
             O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
             out.append(LevelOutput(feat, conf[:, 0], O))
         return out
 
+    def _head_input(self, y: torch.Tensor, head_inputs: list[torch.Tensor] | None, i: int) -> torch.Tensor:
+        """The heads' input of output level ``i``: ``y`` with the ``head_extra`` channels appended."""
+        if not self.head_extra:
+            return y
+        extra = (y.new_zeros(y.shape[0], self.head_extra, *y.shape[-2:]) if head_inputs is None
+                 else head_inputs[i].to(y.dtype))
+        return torch.cat([y, extra], 1)
 
-    def _forward_fused(self, x: torch.Tensor, kernels) -> list[LevelOutput]:
+
+    def _forward_fused(self, x: torch.Tensor, kernels, head_inputs: list[torch.Tensor] | None = None
+                       ) -> list[LevelOutput]:
         """:meth:`forward` on a CPU without gradients, channels-last, with the glue between the convolutions
         fused (``csrc/unet_kernels.cpp``: GroupNorm + ReLU in place, upsampling written into the skip
         concatenation, the unit features written channels-first). Equal to the module path to float rounding."""
@@ -131,9 +145,10 @@ class UNet(nn.Module):
             y = _block_fused(self.decoder[str(i)], kernels.upsample_cat(y, skips[i]), kernels)
             dec[i] = y
         out = []
-        for k, fh, ch in zip(self.out_stages, self.feat_heads, self.conf_heads):
-            feat = kernels.unit_channels_nchw(fh(dec[k]).contiguous(memory_format=torch.channels_last))
-            conf = torch.sigmoid(-ch(dec[k])).contiguous()
+        for i, (k, fh, ch) in enumerate(zip(self.out_stages, self.feat_heads, self.conf_heads)):
+            h_in = self._head_input(dec[k], head_inputs, i).contiguous(memory_format=torch.channels_last)
+            feat = kernels.unit_channels_nchw(fh(h_in).contiguous(memory_format=torch.channels_last))
+            conf = torch.sigmoid(-ch(h_in)).contiguous()
             O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
             out.append(LevelOutput(feat, conf[:, 0], O))
         return out

@@ -38,7 +38,9 @@ class EmbeddingConf:
     # a north-up reference sat_reference_offset_m (E, N) from T_init ("area"; docs/BENCHMARKS.md "LM and frame
     # speed, round 2"); or none (zeros in its channels: the satellite features depend on the patch alone, so
     # one patch's features serve every prior inside it; needs weights trained so)
-    sat_reference: Literal["init", "area", "none"] = "init"
+    # "heads": the satellite U-Net's trunk gets zeros (prior-free, cacheable per patch) and the embedding of the
+    # prior enters at the output heads instead, as 3 extra head input channels (zeros for the ground views)
+    sat_reference: Literal["init", "area", "none", "heads"] = "init"
     sat_reference_offset_m: list[float] = list_field(0.0, 0.0)
 
 

@@ -54,9 +54,10 @@ class PureACL(nn.Module):
         bb, c = self.conf["backbone"], self.conf
         self.num_levels = len(bb["output_strides"])
         self._ground_emb_cache: dict[tuple, torch.Tensor] = {}   # inference only (_calibration_cached)
+        heads = c["embedding"]["enabled"] and c["embedding"]["sat_reference"] == "heads"
         self.backbone = UNet(6 if c["embedding"]["enabled"] else 3, bb["encoder_channels"], bb["first_stride"],
                              bb["output_strides"], bb["feature_dims"],
-                             2 if c["confidence"]["mode"] == "dual" else 1, bb["norm"])
+                             2 if c["confidence"]["mode"] == "dual" else 1, bb["norm"], 3 if heads else 0)
         log_lam = torch.full((self.num_levels,), math.log(c["optimizer"]["damping"]))
         if c["optimizer"]["learn_damping"]:
             self.log_damping = nn.Parameter(log_lam)
@@ -165,6 +166,10 @@ class PureACL(nn.Module):
             return self.backbone(sat_image)
         if e["sat_reference"] == "none":    # prior-independent satellite branch (same input width)
             emb_s = sat_image.new_zeros(sat_image.shape[0], 3, *sat_image.shape[-2:])
+        elif e["sat_reference"] == "heads":  # a prior-free trunk; the prior's embedding at each level's heads
+            return self.backbone(torch.cat([sat_image, sat_image.new_zeros(sat_image.shape[0], 3,
+                                                                           *sat_image.shape[-2:])], 1),
+                                 self._head_embeddings(sat_image, sat_camera, T_init))
         else:
             T_emb = T_init
             if e["sat_reference"] == "area":
@@ -173,6 +178,30 @@ class PureACL(nn.Module):
             emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
                                         e["sat_height"])
         return self.backbone(torch.cat([sat_image, emb_s], 1))
+
+    def _head_embeddings(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2) -> list[torch.Tensor]:
+        """``[B, 3, h, w]`` satellite embedding relative to ``T_init`` at each output level's resolution."""
+        e, S = self.conf["embedding"], sat_image.shape[-1]
+        out = []
+        for stride in self.backbone.output_strides:
+            h, w = -(-sat_image.shape[-2] // stride), -(-S // stride)
+            out.append(satellite_embedding(sat_camera.scale(w / S), T_init, (h, w), e["max_distance"],
+                                           e["sat_height"]))
+        return out
+
+    def _load_from_state_dict(self, state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                              error_msgs):
+        """Weights of a model without the heads' extra input channels load with those channels zero (so the
+        model starts as that one with its satellite trunk made prior-free: ``sat_reference: heads``)."""
+        extra = self.backbone.head_extra
+        for name in ("feat_heads", "conf_heads"):
+            for i, conv in enumerate(getattr(self.backbone, name)):
+                key = f"{prefix}backbone.{name}.{i}.weight"
+                w = state_dict.get(key)
+                if extra and w is not None and w.shape[1] == conv.in_channels - extra:
+                    state_dict[key] = torch.cat([w, w.new_zeros(w.shape[0], extra, *w.shape[2:])], 1)
+        super()._load_from_state_dict(state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys,
+                                      error_msgs)
 
     def keypoints(self, grd, cameras: Camera, T_cam2body: Pose3, in_size: tuple[int, int]):
         """VOKD on the ``[B*N]`` ground levels -> (merged confidence C, Keypoints)."""
