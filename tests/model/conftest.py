@@ -92,3 +92,15 @@ def float64():
     torch.set_default_dtype(torch.float64)
     yield
     torch.set_default_dtype(old)
+
+
+@pytest.fixture(scope="session")
+def kernels():
+    """The compiled C++ kernels (the LM's and the U-Net's glue; built on first use), or a skip where they
+    cannot be built (no compiler)."""
+    from pureacl.model import lm_fast
+
+    mod = lm_fast.extension()
+    if mod is None:
+        pytest.skip(f"the C++ kernels cannot be built here: {lm_fast._state['error']}")
+    return mod

@@ -26,14 +26,6 @@ from pureacl.model.optimizer import (
 )
 
 
-@pytest.fixture(scope="module")
-def kernels():
-    mod = lm_fast.extension()
-    if mod is None:
-        pytest.skip(f"the LM C++ kernels cannot be built here: {lm_fast._state['error']}")
-    return mod
-
-
 def settings(backend: str, **kw) -> LMSettings:
     return dataclasses.replace(LMSettings(), backend=backend, **kw)
 

@@ -8,17 +8,9 @@ import torch
 import torch.nn.functional as F
 
 from pureacl.geometry import Pose3
-from pureacl.model import PureACL, lm_fast
+from pureacl.model import PureACL
 from pureacl.model.backbone import UNet, unit_channels
 from pureacl.model.keypoints import candidate_mask
-
-
-@pytest.fixture(scope="module")
-def kernels():
-    mod = lm_fast.extension()
-    if mod is None:
-        pytest.skip(f"the C++ kernels cannot be built here: {lm_fast._state['error']}")
-    return mod
 
 
 def channels_last(*shape, seed: int, dtype=torch.float64) -> torch.Tensor:
