@@ -17,7 +17,8 @@ from torch import nn
 
 @dataclass
 class LevelOutput:
-    """One pyramid level. ``feat [B, D, h, w]`` (unit norm per pixel), ``V``/``O`` ``[B, h, w]``."""
+    """One pyramid level. ``feat [B, D, h, w]`` (unit norm per pixel; channels-last memory from the fused
+    inference path), ``V``/``O`` ``[B, h, w]``."""
 
     feat: torch.Tensor
     V: torch.Tensor
@@ -94,7 +95,8 @@ class UNet(nn.Module):
         when None).
 
         Without gradient recording on a CPU the convolutions run channels-last (about 30 % faster per
-        frame on one core, equal to float tolerance); the outputs are contiguous either way."""
+        frame on one core, equal to float tolerance); there the features come in channels-last memory (the
+        layout the LM's map kernel reads), the confidences contiguous."""
         if not torch.is_grad_enabled() and x.device.type == "cpu":
             kernels = _glue_kernels(x)
             if kernels is not None:
@@ -132,7 +134,8 @@ class UNet(nn.Module):
                        ) -> list[LevelOutput]:
         """:meth:`forward` on a CPU without gradients, channels-last, with the glue between the convolutions
         fused (``csrc/unet_kernels.cpp``: GroupNorm + ReLU in place, upsampling written into the skip
-        concatenation, the unit features written channels-first). Equal to the module path to float rounding."""
+        concatenation, both heads of a level as one matrix product per pixel with the unit features and the
+        confidences written channels-first). Equal to the module path to float rounding."""
         x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.encoder:
@@ -147,11 +150,20 @@ class UNet(nn.Module):
         out = []
         for i, (k, fh, ch) in enumerate(zip(self.out_stages, self.feat_heads, self.conf_heads)):
             h_in = self._head_input(dec[k], head_inputs, i).contiguous(memory_format=torch.channels_last)
-            feat = kernels.unit_channels_nchw(fh(h_in).contiguous(memory_format=torch.channels_last))
-            conf = torch.sigmoid(-ch(h_in)).contiguous()
+            feat, conf = kernels.level_heads(h_in, fh.weight, fh.bias, ch.weight, ch.bias)
             O = conf[:, 1] if self.num_confidences == 2 else torch.ones_like(conf[:, 0])
             out.append(LevelOutput(feat, conf[:, 0], O))
         return out
+
+
+def cat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
+    """``torch.cat(parts, 1)`` of the U-Net's inputs ``[B, C_i, H, W]``; where the fused inference path will
+    run (no gradients, a CPU, the kernels built) it is written channels-last, the layout that path reads."""
+    if not torch.is_grad_enabled() and parts[0].device.type == "cpu":
+        kernels = _glue_kernels(parts[0])
+        if kernels is not None:
+            return kernels.cat_channels_last(parts)
+    return torch.cat(parts, 1)
 
 
 def _glue_kernels(x: torch.Tensor):
@@ -166,10 +178,23 @@ def _block_fused(block: nn.Sequential, x: torch.Tensor, kernels) -> torch.Tensor
     """One ``conv -> norm -> ReLU`` block of :func:`_conv` on a channels-last ``x``; GroupNorm and the ReLU
     in one in-place kernel."""
     conv, norm, _ = block
-    y = conv(x).contiguous(memory_format=torch.channels_last)
+    y = F.conv2d(x, _channels_last_weight(conv), conv.bias, conv.stride, conv.padding, conv.dilation, conv.groups)
+    y = y.contiguous(memory_format=torch.channels_last)
     if isinstance(norm, nn.GroupNorm):
         return kernels.group_norm_relu_(y, norm.num_groups, norm.weight, norm.bias, norm.eps)
     return F.relu(norm(y))
+
+
+def _channels_last_weight(conv: nn.Conv2d) -> torch.Tensor:
+    """``conv``'s weight in channels-last memory, kept on the module until the weight changes (its version
+    counter or storage): oneDNN otherwise reorders a contiguous weight on every call (~0.5 ms per front frame)."""
+    w = conv.weight
+    key = (w._version, w.data_ptr(), w.dtype)
+    kept = conv.__dict__.get("_weight_cl")
+    if kept is None or kept[0] != key:
+        kept = (key, w.detach().contiguous(memory_format=torch.channels_last))
+        conv.__dict__["_weight_cl"] = kept
+    return kept[1]
 
 
 def unit_channels(x: torch.Tensor) -> torch.Tensor:

@@ -21,7 +21,7 @@ from ..config import merge_strict
 from ..data.sample import resize_images
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3, body_to_plane, pose_errors
 from ..geometry.conventions import wrap_angle
-from .backbone import UNet
+from .backbone import UNet, cat_inputs
 from .camera_fusion import fuse_levels
 from .conf import default_model_conf
 from .embedding import ground_embedding, satellite_embedding
@@ -132,7 +132,7 @@ class PureACL(nn.Module):
         e = self.conf["embedding"]
         grd_in = images.flatten(0, 1)
         if e["enabled"]:
-            grd_in = torch.cat([grd_in, self._ground_embedding(cameras, T_cam2body, H, W).flatten(0, 1)], 1)
+            grd_in = cat_inputs([grd_in, self._ground_embedding(cameras, T_cam2body, H, W).flatten(0, 1)])
         return self.backbone(grd_in)
 
     def _ground_embedding(self, cameras: Camera, T_cam2body: Pose3, H: int, W: int) -> torch.Tensor:
@@ -177,7 +177,7 @@ class PureACL(nn.Module):
                 T_emb = Pose2(torch.cat([T_init.data[:, :2] + off, torch.zeros_like(T_init.data[:, 2:])], -1))
             emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
                                         e["sat_height"])
-        return self.backbone(torch.cat([sat_image, emb_s], 1))
+        return self.backbone(cat_inputs([sat_image, emb_s]))
 
     def _head_embeddings(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2) -> list[torch.Tensor]:
         """``[B, 3, h, w]`` satellite embedding relative to ``T_init`` at each output level's resolution."""

@@ -299,7 +299,8 @@ def test_unet_inference_channels_last_equals_the_training_layout():
     with torch.no_grad():
         fast = net(x)                     # inference: channels-last convolutions
     for a, b in zip(ref, fast):
-        assert b.feat.is_contiguous() and b.V.shape == a.V.shape
+        dense = b.feat.is_contiguous() or b.feat.is_contiguous(memory_format=torch.channels_last)
+        assert dense and b.V.shape == a.V.shape
         assert torch.allclose(a.feat, b.feat, atol=1e-5) and torch.allclose(a.V, b.V, atol=1e-5)
         assert torch.allclose(a.O, b.O, atol=1e-5)
 

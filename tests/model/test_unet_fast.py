@@ -38,18 +38,48 @@ def test_upsample_cat_equals_interpolate_then_cat(kernels, small, big):
     assert torch.allclose(out, ref, atol=1e-12)
 
 
-def test_unit_channels_nchw_equals_unit_channels(kernels):
-    f = channels_last(2, 16, 9, 31, seed=4)
-    f[0, :, 3, 4] = 0.0                            # a zero feature stays zero (the norm is clamped)
-    out = kernels.unit_channels_nchw(f)
-    assert out.is_contiguous()
-    assert torch.allclose(out, unit_channels(f), atol=1e-12)
-    assert torch.all(out[0, :, 3, 4] == 0)
+def test_cat_channels_last_equals_cat(kernels):
+    parts = [torch.rand(2, 3, 9, 31, dtype=torch.float64), torch.rand(2, 3, 9, 31, dtype=torch.float64)[:, :2]]
+    out = kernels.cat_channels_last(parts)       # a non-contiguous part is read as it is laid out
+    assert out.is_contiguous(memory_format=torch.channels_last) and torch.equal(out, torch.cat(parts, 1))
+
+
+@pytest.mark.parametrize("C, D, K, size", [(16, 16, 2, (37, 53)), (64, 16, 2, (6, 20)), (12, 8, 1, (5, 3)),
+                                             (32, 16, 2, (1, 1))])
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_level_heads_equal_the_two_convolutions(kernels, C, D, K, size, dtype):
+    x = channels_last(2, C, *size, seed=7, dtype=dtype)
+    g = torch.Generator().manual_seed(8)
+    Wf, bf = torch.randn(D, C, 1, 1, generator=g, dtype=dtype), torch.randn(D, generator=g, dtype=dtype)
+    Wc, bc = torch.randn(K, C, 3, 3, generator=g, dtype=dtype) * 0.3, torch.randn(K, generator=g, dtype=dtype)
+    feat, conf = kernels.level_heads(x, Wf, bf, Wc, bc)
+    ref_feat = unit_channels(F.conv2d(x, Wf, bf))
+    ref_conf = torch.sigmoid(-F.conv2d(x, Wc, bc, padding=1))
+    assert feat.is_contiguous(memory_format=torch.channels_last) and conf.is_contiguous() and conf.shape == (2, K, *size)
+    tol = 1e-12 if dtype == torch.float64 else 2e-6
+    assert torch.allclose(feat, ref_feat, atol=tol) and torch.allclose(conf, ref_conf, atol=tol)
+    assert conf.std() > 1e-2                       # the border taps and the bias are all exercised
+
+
+def test_fused_unet_follows_weight_updates(kernels):
+    """The channels-last copies of the convolution weights are refreshed when a weight changes in place."""
+    net = random_unet()
+    x = torch.rand(1, 6, 64, 96, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    with torch.no_grad():
+        before = net(x)[-1].feat
+        net.encoder[0][0][0].weight.mul_(-1.5)   # as an optimizer step does
+        after = net(x)[-1].feat
+        net.encoder[0][0][0].weight.div_(-1.5)
+        again = net(x)[-1].feat
+    assert not torch.allclose(before, after, atol=1e-3)
+    assert torch.allclose(before, again, atol=1e-12)
 
 
 def test_the_kernels_refuse_tensors_that_are_not_channels_last(kernels):
+    w = torch.randn(16, 16, 1, 1, dtype=torch.float64)
     with pytest.raises(RuntimeError, match="channels-last"):
-        kernels.unit_channels_nchw(torch.randn(1, 16, 9, 31, dtype=torch.float64))
+        kernels.level_heads(torch.randn(1, 16, 9, 31, dtype=torch.float64), w, w[:, 0, 0, 0], w[:2].expand(2, 16, 3, 3),
+                            w[:2, 0, 0, 0])
 
 
 def random_unet(dtype=torch.float64) -> UNet:
@@ -71,7 +101,7 @@ def test_fused_unet_equals_the_module_path(kernels, monkeypatch, shape):
         ref = net(x)
     assert len(fused) == len(ref) == 3
     for a, b in zip(fused, ref):
-        assert a.feat.shape == b.feat.shape and a.feat.is_contiguous()
+        assert a.feat.shape == b.feat.shape and a.feat.is_contiguous(memory_format=torch.channels_last)
         for name in ("feat", "V", "O"):
             assert torch.allclose(getattr(a, name), getattr(b, name), atol=1e-10), name
         assert b.V.std() > 1e-3          # the confidences vary: the comparison is not of constants

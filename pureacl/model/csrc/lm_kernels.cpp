@@ -13,6 +13,7 @@
 
 #include <ATen/Parallel.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
@@ -231,54 +232,6 @@ inline bool chol_solve3(const double A[6], const double b[3], double x[3]) {
   return true;
 }
 
-// Mean weighted robust cost and point count (w > 0) of one sample at pose T (grid_costs): the
-// squared residual norms and weights of the points first, then the robust cost over them in
-// one vectorised pass. s: D + 1 values, rs: 2 P ([P] |r|^2, then [P] w).
-template <int DT, typename scalar_t>
-void grid_cost_at(const View<scalar_t>& m, const Robust& rob, const scalar_t* T, bool inside, scalar_t* s,
-                  double* rs, scalar_t* cost, int64_t* count) {
-  const int64_t D = DT > 0 ? DT : m.D;
-  double* ws = rs + m.P;
-  const double c = std::cos(static_cast<double>(T[2])), sn = std::sin(static_cast<double>(T[2]));
-  int64_t n = 0, k = 0;
-  for (int64_t p = 0; p < m.P; ++p) {
-    const double wg_p = m.wg[p];
-    if (wg_p == 0.0) continue;
-    const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
-    const double u = m.cu + (T[0] + c * p0 + sn * p1 - m.e0) * m.a;
-    const double v = m.cv - (T[1] + sn * p0 - c * p1 - m.n0) * m.a;
-    if (inside && !(u >= -0.5 && u <= m.w - 0.5 && v >= -0.5 && v <= m.h - 0.5)) continue;
-    if (!sample(m, u, v, D, s)) continue;
-    const double w = static_cast<double>(s[D]) * wg_p;
-    if (w == 0.0) continue;
-    const scalar_t* __restrict fp = m.f + p * D;
-    scalar_t rr = 0;
-#pragma omp simd reduction(+ : rr)
-    for (int64_t d = 0; d < D; ++d) {
-      const scalar_t r = s[d] - fp[d];
-      rr += r * r;
-    }
-    rs[k] = static_cast<double>(rr);
-    ws[k++] = w;
-    n += w > 0.0;
-  }
-  double acc = 0.0;
-  if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2)
-    const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
-#pragma omp simd reduction(+ : acc)
-    for (int64_t i = 0; i < k; ++i) acc += ws[i] * log1p_pos(rs[i] * inv_c2);
-    acc *= c2;
-  } else {
-    for (int64_t i = 0; i < k; ++i) {
-      double rho, drho;
-      rob.eval(rs[i], rho, drho);
-      acc += ws[i] * rho;
-    }
-  }
-  *cost = static_cast<scalar_t>(acc / static_cast<double>(n > 1 ? n : 1));
-  *count = n;
-}
-
 void check_inputs(const torch::Tensor& maps, const torch::Tensor& p3D, const torch::Tensor& f, const torch::Tensor& wg,
                   const torch::Tensor& cam, int64_t D) {
   TORCH_CHECK(maps.device().is_cpu(), "lm_kernels: CPU tensors only");
@@ -296,47 +249,49 @@ void check_inputs(const torch::Tensor& maps, const torch::Tensor& p3D, const tor
 
 }  // namespace
 
+namespace {
+
+// one output row r = b h + y of sat_level: F [B, h, w, D] -> o [B, h, w, 3 D + 1]
+template <typename scalar_t>
+void sat_level_row(const scalar_t* F, const scalar_t* Vp, const scalar_t* Op, scalar_t* o, int64_t r, int64_t h,
+                   int64_t w, int64_t D) {
+  const int64_t C = 3 * D + 1, b = r / h, y = r % h, yu = y > 0 ? y - 1 : 0, yd = y < h - 1 ? y + 1 : h - 1;
+  const scalar_t* row = F + r * w * D;
+  const scalar_t *up = F + (b * h + yu) * w * D, *dn = F + (b * h + yd) * w * D;
+  const scalar_t *vr = Vp + r * w, *orw = Op + r * w;
+  for (int64_t x = 0; x < w; ++x) {
+    const int64_t xl = x > 0 ? x - 1 : 0, xr = x < w - 1 ? x + 1 : w - 1;
+    const scalar_t *f = row + x * D, *fl = row + xl * D, *fr = row + xr * D, *fu = up + x * D, *fd = dn + x * D;
+    scalar_t* __restrict px = o + (r * w + x) * C;
+#pragma omp simd
+    for (int64_t d = 0; d < D; ++d) {
+      px[d] = f[d];
+      px[D + d] = (fr[d] - fl[d]) / 2;
+      px[2 * D + d] = (fd[d] - fu[d]) / 2;
+    }
+    px[3 * D] = vr[x] * orw[x];
+  }
+}
+
+}  // namespace
+
 // make_sat_level for grad_mode='central' in one pass: [B, h, w, 3 D + 1] channels-last maps
-// stacking F, its central differences along u and v (one-sided at the border) and V * O.
+// stacking F, its central differences along u and v (one-sided at the border) and V * O. F is read
+// channels-last (a copy where it is not: the fused U-Net writes it so), so that every output pixel is
+// three contiguous runs of D values.
 torch::Tensor sat_level(const torch::Tensor& feat_in, const torch::Tensor& V_in, const torch::Tensor& O_in) {
   TORCH_CHECK(feat_in.device().is_cpu() && feat_in.dim() == 4 && V_in.dim() == 3 && O_in.dim() == 3,
               "sat_level: feat [B, D, h, w], V and O [B, h, w] on the CPU");
-  const auto feat = feat_in.contiguous(), V = V_in.to(feat.dtype()).contiguous(), O = O_in.to(feat.dtype()).contiguous();
+  const auto feat = feat_in.contiguous(at::MemoryFormat::ChannelsLast);
+  const auto V = V_in.to(feat.dtype()).contiguous(), O = O_in.to(feat.dtype()).contiguous();
   const int64_t B = feat.size(0), D = feat.size(1), h = feat.size(2), w = feat.size(3), C = 3 * D + 1;
   TORCH_CHECK(V.size(0) == B && V.size(1) == h && V.size(2) == w && O.sizes() == V.sizes(), "sat_level: shapes");
   auto out = torch::empty({B, h, w, C}, feat.options());
   AT_DISPATCH_FLOATING_TYPES(feat.scalar_type(), "sat_level", [&] {
-    const scalar_t* F = feat.data_ptr<scalar_t>();
-    const scalar_t* Vp = V.data_ptr<scalar_t>();
-    const scalar_t* Op = O.data_ptr<scalar_t>();
+    const scalar_t *F = feat.data_ptr<scalar_t>(), *Vp = V.data_ptr<scalar_t>(), *Op = O.data_ptr<scalar_t>();
     scalar_t* o = out.data_ptr<scalar_t>();
     at::parallel_for(0, B * h, 8, [&](int64_t r0, int64_t r1) {
-      const int64_t ws = w + 16;  // row stride of tmp (not a power of two: no cache-set aliasing)
-      std::vector<scalar_t> tmp(C * ws);  // one output row channels-first, then transposed
-      for (int64_t r = r0; r < r1; ++r) {
-        const int64_t b = r / h, y = r % h, yu = y > 0 ? y - 1 : 0, yd = y < h - 1 ? y + 1 : h - 1;
-        for (int64_t d = 0; d < D; ++d) {
-          const scalar_t* plane = F + (b * D + d) * h * w;
-          const scalar_t *row = plane + y * w, *up = plane + yu * w, *dn = plane + yd * w;
-          scalar_t *tf = tmp.data() + d * ws, *tu = tmp.data() + (D + d) * ws, *tv = tmp.data() + (2 * D + d) * ws;
-          for (int64_t x = 0; x < w; ++x) {
-            tf[x] = row[x];
-            tv[x] = (dn[x] - up[x]) / 2;
-          }
-          for (int64_t x = 1; x < w - 1; ++x) tu[x] = (row[x + 1] - row[x - 1]) / 2;
-          tu[0] = (row[w > 1 ? 1 : 0] - row[0]) / 2;
-          if (w > 1) tu[w - 1] = (row[w - 1] - row[w - 2]) / 2;
-        }
-        const scalar_t *vr = Vp + r * w, *orw = Op + r * w;
-        scalar_t* tw = tmp.data() + 3 * D * ws;
-        for (int64_t x = 0; x < w; ++x) tw[x] = vr[x] * orw[x];
-        scalar_t* orow = o + r * w * C;
-        for (int64_t x = 0; x < w; ++x) {
-          const scalar_t* col = tmp.data() + x;
-          scalar_t* px = orow + x * C;
-          for (int64_t c = 0; c < C; ++c) px[c] = col[c * ws];
-        }
-      }
+      for (int64_t r = r0; r < r1; ++r) sat_level_row(F, Vp, Op, o, r, h, w, D);
     });
   });
   return out;
@@ -434,9 +389,152 @@ torch::Tensor lm_sums(const torch::Tensor& maps, int64_t D, const torch::Tensor&
   return out;
 }
 
-// optimizer.grid_costs: mean weighted robust cost and point count (w > 0) at poses [B, G, 3],
-// from channels [0, D) and the last channel (the weight) of maps; inside: points outside the
-// image (OrthoCamera.in_image) count as invalid (grad_mode='bilinear').
+namespace {
+
+// Lookup tables of one sample for grid_costs. A point's squared residual at map position (u, v) is
+// |F(u, v) - f|^2 = |f|^2 - 2 f.F(u, v) + |F(u, v)|^2, with F(u, v) the bilinear mix of the four corner
+// pixels (weights a_k): f.F = sum_k a_k f.F_k and |F|^2 = sum_kl a_k a_l F_k.F_l. So a sample needs four
+// entries of the dots f_p.F(pixel) (one matrix product [P, D] x [D, pixels] per call) and one cell's corner
+// norms, pairwise dots and weight-channel values, instead of four corners' D + 1 channels: the grid visits
+// every point at ~900 poses. Everything is in double, with one pixel of zero padding around the map (the
+// sampling's zero padding), so that no corner needs a bounds check.
+struct GridTables {
+  int64_t W2 = 0, N2 = 0, W1 = 0;  // padded row length, padded pixel count, cells per row
+  torch::Tensor dots;              // [P, N2] f_p . F(padded pixel)
+  std::vector<double> cells;       // [(h + 1) W1, 16]: norms nw ne sw se, dots nw.ne nw.sw nw.se ne.sw ne.se sw.se,
+                                   // weights nw ne sw se, 2 unused
+  std::vector<double> ff;          // [P] |f_p|^2
+};
+
+template <typename scalar_t>
+GridTables grid_tables(const View<scalar_t>& m) {
+  GridTables t;
+  const int64_t h = m.h, w = m.w, D = m.D, P = m.P;
+  t.W2 = w + 2;
+  t.N2 = (h + 2) * t.W2;
+  t.W1 = w + 1;
+  auto Fp_t = torch::zeros({t.N2, D}, torch::kFloat64);  // padded features, one pixel per row
+  double* Fp = Fp_t.data_ptr<double>();
+  std::vector<double> Wp(t.N2, 0.0);
+  for (int64_t y = 0; y < h; ++y)
+    for (int64_t x = 0; x < w; ++x) {
+      const scalar_t* px = m.maps + (y * w + x) * m.C;
+      const int64_t i = (y + 1) * t.W2 + x + 1;
+      for (int64_t d = 0; d < D; ++d) Fp[i * D + d] = px[d];
+      Wp[i] = px[m.C - 1];
+    }
+  auto f_t = torch::empty({P, D}, torch::kFloat64);
+  double* fd = f_t.data_ptr<double>();
+  t.ff.assign(P, 0.0);
+  for (int64_t p = 0; p < P; ++p)
+    for (int64_t d = 0; d < D; ++d) {
+      fd[p * D + d] = m.f[p * D + d];
+      t.ff[p] += fd[p * D + d] * fd[p * D + d];
+    }
+  t.dots = torch::mm(f_t, Fp_t.t()).contiguous();
+  auto dot = [&](int64_t i, int64_t j) {
+    const double *a = Fp + i * D, *b = Fp + j * D;
+    double s = 0;
+    for (int64_t d = 0; d < D; ++d) s += a[d] * b[d];
+    return s;
+  };
+  t.cells.assign((h + 1) * t.W1 * 16, 0.0);
+  for (int64_t cy = 0; cy <= h; ++cy)
+    for (int64_t cx = 0; cx <= w; ++cx) {
+      const int64_t nw = cy * t.W2 + cx, ne = nw + 1, sw = nw + t.W2, se = sw + 1;
+      double* r = t.cells.data() + (cy * t.W1 + cx) * 16;
+      const int64_t k[4] = {nw, ne, sw, se};
+      for (int j = 0; j < 4; ++j) {
+        r[j] = dot(k[j], k[j]);
+        r[10 + j] = Wp[k[j]];
+      }
+      r[4] = dot(nw, ne);
+      r[5] = dot(nw, sw);
+      r[6] = dot(nw, se);
+      r[7] = dot(ne, sw);
+      r[8] = dot(ne, se);
+      r[9] = dot(sw, se);
+    }
+  return t;
+}
+
+// optimizer.grid_costs on one sample: mean weighted robust cost and point count (w > 0) at poses [G, 3],
+// from channels [0, D) and the last channel (the weight) of the maps; inside: points outside the image
+// (OrthoCamera.in_image) count as invalid (grad_mode='bilinear'). Points in blocks whose rows of dots stay
+// in the cache, every pose per block.
+template <typename scalar_t>
+void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* poses, int64_t G, bool inside,
+                    scalar_t* cost, int64_t* count) {
+  const GridTables t = grid_tables(m);
+  const int64_t h = m.h, w = m.w, P = m.P, W2 = t.W2, N2 = t.N2, W1 = t.W1;
+  const double* dots = t.dots.data_ptr<double>();
+  constexpr int64_t PB = 16;
+  std::vector<double> cs(2 * G), acc(G, 0.0);
+  std::vector<int64_t> cnt(G, 0);
+  for (int64_t g = 0; g < G; ++g) {
+    cs[2 * g] = std::cos(static_cast<double>(poses[3 * g + 2]));
+    cs[2 * g + 1] = std::sin(static_cast<double>(poses[3 * g + 2]));
+  }
+  const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
+  for (int64_t pb = 0; pb < P; pb += PB) {
+    const int64_t pe = std::min(pb + PB, P);
+    at::parallel_for(0, G, 64, [&](int64_t g0, int64_t g1) {
+      double rs[PB], ws[PB];
+      for (int64_t g = g0; g < g1; ++g) {
+        const double c = cs[2 * g], sn = cs[2 * g + 1];
+        const double tx = static_cast<double>(poses[3 * g]) - m.e0, ty = static_cast<double>(poses[3 * g + 1]) - m.n0;
+        int64_t k = 0, n = 0;
+        for (int64_t p = pb; p < pe; ++p) {
+          const double wg_p = m.wg[p];
+          if (wg_p == 0.0) continue;
+          const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
+          const double u = m.cu + (tx + c * p0 + sn * p1) * m.a;
+          const double v = m.cv - (ty + sn * p0 - c * p1) * m.a;
+          if (inside && !(u >= -0.5 && u <= w - 0.5 && v >= -0.5 && v <= h - 0.5)) continue;
+          if (!(u > -1.0 && u < static_cast<double>(w) && v > -1.0 && v < static_cast<double>(h))) continue;
+          const double fu = std::floor(u), fv = std::floor(v);
+          const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
+          const double ax = u - fu, ay = v - fv;
+          const double a0 = (1.0 - ax) * (1.0 - ay), a1 = ax * (1.0 - ay), a2 = (1.0 - ax) * ay, a3 = ax * ay;
+          const double* r = t.cells.data() + ((y0 + 1) * W1 + x0 + 1) * 16;
+          const double wv = (a0 * r[10] + a1 * r[11] + a2 * r[12] + a3 * r[13]) * wg_p;
+          if (wv == 0.0) continue;
+          const double* dp = dots + p * N2 + (y0 + 1) * W2 + x0 + 1;
+          const double fF = a0 * dp[0] + a1 * dp[1] + a2 * dp[W2] + a3 * dp[W2 + 1];
+          const double FF = a0 * a0 * r[0] + a1 * a1 * r[1] + a2 * a2 * r[2] + a3 * a3 * r[3] +
+                            2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) +
+                                   a2 * a3 * r[9]);
+          const double rr = t.ff[p] - 2.0 * fF + FF;
+          rs[k] = rr > 0.0 ? rr : 0.0;  // the expansion can round below zero
+          ws[k++] = wv;
+          n += wv > 0.0;
+        }
+        double sum = 0.0;
+        if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2)
+#pragma omp simd reduction(+ : sum)
+          for (int64_t i = 0; i < k; ++i) sum += ws[i] * log1p_pos(rs[i] * inv_c2);
+          sum *= c2;
+        } else {
+          for (int64_t i = 0; i < k; ++i) {
+            double rho, drho;
+            rob.eval(rs[i], rho, drho);
+            sum += ws[i] * rho;
+          }
+        }
+        acc[g] += sum;
+        cnt[g] += n;
+      }
+    });
+  }
+  for (int64_t g = 0; g < G; ++g) {
+    cost[g] = static_cast<scalar_t>(acc[g] / static_cast<double>(cnt[g] > 1 ? cnt[g] : 1));
+    count[g] = cnt[g];
+  }
+}
+
+}  // namespace
+
+// optimizer.grid_costs: mean weighted robust cost and point count (w > 0) at poses [B, G, 3] (grid_costs_one).
 std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, const torch::Tensor& p3D,
                                       const torch::Tensor& f, const torch::Tensor& wg, const torch::Tensor& cam,
                                       const torch::Tensor& poses_in, int64_t robust, double scale, bool inside) {
@@ -451,21 +549,11 @@ std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, cons
   auto count = torch::zeros({B, G}, torch::kLong);
   const Robust rob(robust, scale);
   AT_DISPATCH_FLOATING_TYPES(maps.scalar_type(), "grid_costs", [&] {
-    const scalar_t* pp = poses.data_ptr<scalar_t>();
-    scalar_t* cp = cost.data_ptr<scalar_t>();
-    int64_t* np = count.data_ptr<int64_t>();
-    at::parallel_for(0, B * G, 16, [&](int64_t j0, int64_t j1) {
-      std::vector<scalar_t> s(D + 1);
-      std::vector<double> rs(2 * p3D.size(1));
-      for (int64_t j = j0; j < j1; ++j) {
-        const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, j / G);
-        if (D == 16) {
-          grid_cost_at<16>(m, rob, pp + 3 * j, inside, s.data(), rs.data(), cp + j, np + j);
-        } else {
-          grid_cost_at<0>(m, rob, pp + 3 * j, inside, s.data(), rs.data(), cp + j, np + j);
-        }
-      }
-    });
+    for (int64_t b = 0; b < B; ++b) {
+      const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, b);
+      grid_costs_one(m, rob, poses.data_ptr<scalar_t>() + b * G * 3, G, inside, cost.data_ptr<scalar_t>() + b * G,
+                     count.data_ptr<int64_t>() + b * G);
+    }
   });
   return {cost, count};
 }
@@ -474,7 +562,9 @@ std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, cons
 torch::Tensor group_norm_relu_(torch::Tensor x, int64_t G, const torch::Tensor& weight, const torch::Tensor& bias,
                                double eps);
 torch::Tensor upsample_cat(const torch::Tensor& y, const torch::Tensor& skip);
-torch::Tensor unit_channels_nchw(const torch::Tensor& f);
+std::vector<torch::Tensor> level_heads(const torch::Tensor& x, const torch::Tensor& Wf, const torch::Tensor& bf,
+                                       const torch::Tensor& Wc, const torch::Tensor& bc);
+torch::Tensor cat_channels_last(const std::vector<torch::Tensor>& parts);
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("sat_level", &sat_level, "channels-last satellite maps of one level (optimizer.make_sat_level)");
@@ -483,5 +573,6 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("grid_costs", &grid_costs, "mean robust cost over a pose grid (optimizer.grid_costs)");
   m.def("group_norm_relu_", &group_norm_relu_, "in place relu(group_norm(x)) of a channels-last tensor");
   m.def("upsample_cat", &upsample_cat, "channels-last cat([bilinear upsample of y to skip's size, skip], 1)");
-  m.def("unit_channels_nchw", &unit_channels_nchw, "channels-last features -> unit norm over C, channels-first");
+  m.def("level_heads", &level_heads, "the feature and confidence heads of one level in one pass");
+  m.def("cat_channels_last", &cat_channels_last, "torch.cat(parts, 1) written channels-last");
 }

@@ -4,8 +4,9 @@
 //   group_norm_relu_   GroupNorm and the ReLU after it, in place (statistics summed in double);
 //   upsample_cat       bilinear upsampling (align_corners=False, to the skip's size) written straight
 //                      into the concatenation [up(y), skip] that the decoder convolution reads;
-//   unit_channels_nchw the feature head's output scaled to unit norm over channels, written
-//                      channels-first (the layout the rest of the model reads).
+//   level_heads        both heads of an output level (the 1x1 features, made unit, and the 3x3
+//                      confidences with their sigmoid) as one matrix product per pixel;
+//   cat_channels_last  the input's concatenation [image, embedding] written channels-last.
 // Each equals its PyTorch composition to float rounding (tests/model/test_unet_fast.py).
 #include <torch/extension.h>
 
@@ -15,6 +16,10 @@
 #include <algorithm>
 #include <cmath>
 #include <vector>
+
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -153,27 +158,215 @@ torch::Tensor upsample_cat(const torch::Tensor& y, const torch::Tensor& skip) {
   return out;
 }
 
-torch::Tensor unit_channels_nchw(const torch::Tensor& f) {
-  check_cl(f, "unit_channels_nchw");
-  const int64_t B = f.size(0), D = f.size(1), h = f.size(2), w = f.size(3);
-  auto out = torch::empty({B, D, h, w}, f.options());
-  AT_DISPATCH_FLOATING_TYPES(f.scalar_type(), "unit_channels_nchw", [&] {
-    const scalar_t* fp = f.data_ptr<scalar_t>();
-    scalar_t* o = out.data_ptr<scalar_t>();
-    at::parallel_for(0, B * h, 4, [&](int64_t r0, int64_t r1) {
-      std::vector<scalar_t> inv(w);
+// The two heads of one output level in one pass over their channels-last input x [B, C, H, W]:
+//   feat = unit_channels(conv1x1(x; Wf [D, C, 1, 1], bf)), [B, D, H, W] written channels-last (the layout
+//          sat_level reads);
+//   conf = sigmoid(-conv3x3(x; Wc [K, C, 3, 3], bc, padding 1)), channels-first [B, K, H, W].
+// Both are one matrix product per pixel, x[p] (C) times [C, D + 9 K]: the feature head's D outputs and,
+// for each confidence k and tap t = 3 dy + dx, the tap's contribution Z[9 k + t][p] = Wc[k, :, dy, dx] . x[p]
+// (kept channels-first); a confidence is then the sum of its nine taps' Z at the shifted pixels (zero
+// outside the image). Equal to the two convolutions to float rounding.
+namespace {
+
+// acc[0, NO) = x[0, C) times Wt [C, NO] for two pixels at once (x0, x1); NOT: NO at compile time (0: NO_rt)
+template <int NOT, typename scalar_t>
+inline void pixel_pair_product(const scalar_t* __restrict x0, const scalar_t* __restrict x1,
+                               const scalar_t* __restrict Wt, int64_t C, int64_t NO_rt, scalar_t* __restrict a0,
+                               scalar_t* __restrict a1) {
+  const int64_t NO = NOT > 0 ? NOT : NO_rt;
+  constexpr int64_t kLocal = NOT > 0 ? NOT : 1;
+  scalar_t s0[kLocal], s1[kLocal];
+  scalar_t* __restrict q0 = NOT > 0 ? s0 : a0;
+  scalar_t* __restrict q1 = NOT > 0 ? s1 : a1;
+#pragma omp simd
+  for (int64_t o = 0; o < NO; ++o) q0[o] = q1[o] = scalar_t(0);
+  for (int64_t c = 0; c < C; ++c) {
+    const scalar_t u = x0[c], v = x1[c];
+    const scalar_t* __restrict wr = Wt + c * NO;
+#pragma omp simd
+    for (int64_t o = 0; o < NO; ++o) {
+      q0[o] += u * wr[o];
+      q1[o] += v * wr[o];
+    }
+  }
+  if (NOT > 0) {
+    for (int64_t o = 0; o < NO; ++o) {
+      a0[o] = q0[o];
+      a1[o] = q1[o];
+    }
+  }
+}
+
+#if defined(__AVX2__) && defined(__FMA__)
+// pixel_pair_product for float and NO = 40 (the shipped heads: D = 16, K = 2) with the ten accumulators in
+// registers (GCC spills the generic loop's)
+template <>
+inline void pixel_pair_product<40, float>(const float* __restrict x0, const float* __restrict x1,
+                                          const float* __restrict Wt, int64_t C, int64_t, float* __restrict a0,
+                                          float* __restrict a1) {
+  __m256 p0 = _mm256_setzero_ps(), p1 = p0, p2 = p0, p3 = p0, p4 = p0, q0 = p0, q1 = p0, q2 = p0, q3 = p0, q4 = p0;
+  for (int64_t c = 0; c < C; ++c) {
+    const __m256 u = _mm256_broadcast_ss(x0 + c), v = _mm256_broadcast_ss(x1 + c);
+    const float* w = Wt + c * 40;
+    __m256 w0 = _mm256_loadu_ps(w);
+    p0 = _mm256_fmadd_ps(u, w0, p0);
+    q0 = _mm256_fmadd_ps(v, w0, q0);
+    w0 = _mm256_loadu_ps(w + 8);
+    p1 = _mm256_fmadd_ps(u, w0, p1);
+    q1 = _mm256_fmadd_ps(v, w0, q1);
+    w0 = _mm256_loadu_ps(w + 16);
+    p2 = _mm256_fmadd_ps(u, w0, p2);
+    q2 = _mm256_fmadd_ps(v, w0, q2);
+    w0 = _mm256_loadu_ps(w + 24);
+    p3 = _mm256_fmadd_ps(u, w0, p3);
+    q3 = _mm256_fmadd_ps(v, w0, q3);
+    w0 = _mm256_loadu_ps(w + 32);
+    p4 = _mm256_fmadd_ps(u, w0, p4);
+    q4 = _mm256_fmadd_ps(v, w0, q4);
+  }
+  _mm256_storeu_ps(a0, p0);
+  _mm256_storeu_ps(a0 + 8, p1);
+  _mm256_storeu_ps(a0 + 16, p2);
+  _mm256_storeu_ps(a0 + 24, p3);
+  _mm256_storeu_ps(a0 + 32, p4);
+  _mm256_storeu_ps(a1, q0);
+  _mm256_storeu_ps(a1 + 8, q1);
+  _mm256_storeu_ps(a1 + 16, q2);
+  _mm256_storeu_ps(a1 + 24, q3);
+  _mm256_storeu_ps(a1 + 32, q4);
+}
+#endif
+
+// rows [r0, r1) of B H: the unit features into feat ([B, H, W, D]) and the taps into Z [B, 9 K, H, W]
+template <int NOT, typename scalar_t>
+void level_heads_rows(const scalar_t* xp, const scalar_t* Wt, const scalar_t* bf, int64_t C, int64_t D, int64_t NZ,
+                      int64_t NO, int64_t H, int64_t W, int64_t r0, int64_t r1, scalar_t* feat, scalar_t* Z) {
+  const int64_t W2 = W + (W & 1);
+  std::vector<scalar_t> prod(W2 * NO);  // [W, NO]: the products of one image row
+  for (int64_t r = r0; r < r1; ++r) {  // r = b H + y
+    const int64_t b = r / H, y = r % H;
+    const scalar_t* xr = xp + r * W * C;
+    for (int64_t x = 0; x < W; x += 2) {
+      const int64_t x1 = x + 1 < W ? x + 1 : x;
+      pixel_pair_product<NOT>(xr + x * C, xr + x1 * C, Wt, C, NO, prod.data() + x * NO, prod.data() + (x + 1) * NO);
+    }
+    scalar_t* __restrict frow = feat + r * W * D;  // channels-last [B, H, W, D]
+    for (int64_t x = 0; x < W; ++x) {  // bias, then unit_channels: x * rsqrt(max(|x|^2, 1e-24))
+      const scalar_t* __restrict q = prod.data() + x * NO;
+      scalar_t* __restrict o = frow + x * D;
+      scalar_t s = 0;
+#pragma omp simd reduction(+ : s)
+      for (int64_t d = 0; d < D; ++d) {
+        o[d] = q[d] + bf[d];
+        s += o[d] * o[d];
+      }
+      const scalar_t inv = scalar_t(1) / std::sqrt(std::max(s, static_cast<scalar_t>(1e-24)));
+#pragma omp simd
+      for (int64_t d = 0; d < D; ++d) o[d] *= inv;
+    }
+    for (int64_t i = 0; i < NZ; ++i) {
+      scalar_t* __restrict o = Z + ((b * NZ + i) * H + y) * W;
+      const scalar_t* __restrict q = prod.data() + D + i;
+      for (int64_t x = 0; x < W; ++x) o[x] = q[x * NO];
+    }
+  }
+}
+
+// pre-activation of confidence k on one output row: bias plus the nine shifted taps of Z
+template <typename scalar_t>
+void conf_row(const scalar_t* Zb, int64_t k, int64_t y, int64_t H, int64_t W, scalar_t bias, scalar_t* __restrict o) {
+  for (int64_t x = 0; x < W; ++x) o[x] = bias;
+  for (int64_t dy = 0; dy < 3; ++dy) {
+    const int64_t yy = y + dy - 1;
+    if (yy < 0 || yy >= H) continue;
+    for (int64_t dx = 0; dx < 3; ++dx) {
+      const scalar_t* __restrict z = Zb + ((9 * k + 3 * dy + dx) * H + yy) * W;
+      // output x reads input x + dx - 1
+      const int64_t lo = dx == 0 ? 1 : 0, hi = dx == 2 ? W - 1 : W;
+#pragma omp simd
+      for (int64_t x = lo; x < hi; ++x) o[x] += z[x + dx - 1];
+    }
+  }
+}
+
+}  // namespace
+
+std::vector<torch::Tensor> level_heads(const torch::Tensor& x, const torch::Tensor& Wf, const torch::Tensor& bf_in,
+                                       const torch::Tensor& Wc, const torch::Tensor& bc_in) {
+  check_cl(x, "level_heads");
+  const int64_t B = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3), D = Wf.size(0), K = Wc.size(0);
+  TORCH_CHECK(Wf.dim() == 4 && Wf.size(1) == C && Wf.size(2) == 1 && Wf.size(3) == 1 && bf_in.numel() == D,
+              "level_heads: Wf [D, C, 1, 1], bf [D]");
+  TORCH_CHECK(Wc.dim() == 4 && Wc.size(1) == C && Wc.size(2) == 3 && Wc.size(3) == 3 && bc_in.numel() == K,
+              "level_heads: Wc [K, C, 3, 3], bc [K]");
+  const int64_t NZ = 9 * K, vec = x.scalar_type() == torch::kDouble ? 4 : 8, NO = (D + NZ + vec - 1) / vec * vec;
+  // Wt [C, NO]: column d < D the feature head, column D + 9 k + t the confidence head's tap t, then zeros
+  auto Wt = torch::zeros({C, NO}, x.options().memory_format(at::MemoryFormat::Contiguous));
+  Wt.narrow(1, 0, D).copy_(Wf.reshape({D, C}).t());
+  Wt.narrow(1, D, NZ).copy_(Wc.reshape({K, C, 9}).permute({1, 0, 2}).reshape({C, NZ}));
+  const auto bf = bf_in.to(x.scalar_type()).contiguous(), bc = bc_in.to(x.scalar_type()).contiguous();
+  auto feat = torch::empty({B, D, H, W}, x.options().memory_format(at::MemoryFormat::ChannelsLast));
+  auto conf = torch::empty({B, K, H, W}, x.options().memory_format(at::MemoryFormat::Contiguous));
+  auto Z = torch::empty({B, NZ, H, W}, conf.options());
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "level_heads", [&] {
+    const scalar_t *xp = x.data_ptr<scalar_t>(), *wt = Wt.data_ptr<scalar_t>(), *bfp = bf.data_ptr<scalar_t>();
+    scalar_t *fp = feat.data_ptr<scalar_t>(), *zp = Z.data_ptr<scalar_t>(), *cp = conf.data_ptr<scalar_t>();
+    at::parallel_for(0, B * H, 4, [&](int64_t r0, int64_t r1) {
+      if (NO == 40 && vec == 8) {  // D = 16, K = 2: the shipped heads
+        level_heads_rows<40>(xp, wt, bfp, C, D, NZ, NO, H, W, r0, r1, fp, zp);
+      } else if (NO == 36 && vec == 4) {
+        level_heads_rows<36>(xp, wt, bfp, C, D, NZ, NO, H, W, r0, r1, fp, zp);
+      } else {
+        level_heads_rows<0>(xp, wt, bfp, C, D, NZ, NO, H, W, r0, r1, fp, zp);
+      }
+    });
+    const scalar_t* bcp = bc.data_ptr<scalar_t>();
+    at::parallel_for(0, B * H, 4, [&](int64_t r0, int64_t r1) {
       for (int64_t r = r0; r < r1; ++r) {
-        const int64_t b = r / h, y = r % h;
-        const scalar_t* row = fp + r * w * D;
-        for (int64_t x = 0; x < w; ++x) {  // x * rsqrt(max(|x|^2, 1e-24)): backbone.unit_channels
-          const scalar_t* px = row + x * D;
-          scalar_t s = 0;
-          for (int64_t d = 0; d < D; ++d) s += px[d] * px[d];
-          inv[x] = scalar_t(1) / std::sqrt(std::max(s, static_cast<scalar_t>(1e-24)));
-        }
-        for (int64_t d = 0; d < D; ++d) {
-          scalar_t* orow = o + ((b * D + d) * h + y) * w;
-          for (int64_t x = 0; x < w; ++x) orow[x] = row[x * D + d] * inv[x];
+        const int64_t b = r / H, y = r % H;
+        for (int64_t k = 0; k < K; ++k)
+          conf_row(zp + b * NZ * H * W, k, y, H, W, static_cast<scalar_t>(-bcp[k]) * scalar_t(-1),
+                   cp + ((b * K + k) * H + y) * W);
+      }
+    });
+  });
+  conf.neg_().sigmoid_();  // sigmoid(-a), vectorised
+  return {feat, conf};
+}
+
+// torch.cat(parts, 1) of channels-first parts [B, C_i, H, W], written channels-last (the layout the first
+// convolution reads) in one pass: the input's concatenation and its layout change were two (~0.7 ms per
+// front frame).
+torch::Tensor cat_channels_last(const std::vector<torch::Tensor>& parts_in) {
+  TORCH_CHECK(!parts_in.empty(), "cat_channels_last: no tensors");
+  std::vector<torch::Tensor> parts;
+  const auto& p0 = parts_in[0];
+  int64_t C = 0;
+  for (const auto& p : parts_in) {
+    TORCH_CHECK(p.device().is_cpu() && p.dim() == 4 && p.size(0) == p0.size(0) && p.size(2) == p0.size(2) &&
+                    p.size(3) == p0.size(3) && p.scalar_type() == p0.scalar_type(),
+                "cat_channels_last: 4-D CPU tensors of one batch, size and dtype");
+    parts.push_back(p.contiguous());
+    C += p.size(1);
+  }
+  const int64_t B = p0.size(0), H = p0.size(2), W = p0.size(3);
+  auto out = torch::empty({B, C, H, W}, p0.options().memory_format(at::MemoryFormat::ChannelsLast));
+  AT_DISPATCH_FLOATING_TYPES(p0.scalar_type(), "cat_channels_last", [&] {
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, B * H, 8, [&](int64_t r0, int64_t r1) {
+      for (int64_t r = r0; r < r1; ++r) {
+        const int64_t b = r / H, y = r % H;
+        scalar_t* orow = o + r * W * C;
+        int64_t c0 = 0;
+        for (const auto& p : parts) {
+          const int64_t Ci = p.size(1);
+          const scalar_t* src = p.data_ptr<scalar_t>() + (b * Ci * H + y) * W;
+          for (int64_t c = 0; c < Ci; ++c) {
+            const scalar_t* s = src + c * H * W;
+            scalar_t* d = orow + c0 + c;
+            for (int64_t x = 0; x < W; ++x) d[x * C] = s[x];
+          }
+          c0 += Ci;
         }
       }
     });
