@@ -55,7 +55,8 @@ def test_level_heads_equal_the_two_convolutions(kernels, C, D, K, size, dtype):
     feat, conf = kernels.level_heads(x, Wf, bf, Wc, bc)
     ref_feat = unit_channels(F.conv2d(x, Wf, bf))
     ref_conf = torch.sigmoid(-F.conv2d(x, Wc, bc, padding=1))
-    assert feat.is_contiguous(memory_format=torch.channels_last) and conf.is_contiguous() and conf.shape == (2, K, *size)
+    assert feat.is_contiguous(memory_format=torch.channels_last) and feat.shape == (2, D, *size)
+    assert conf.is_contiguous() and conf.shape == (2, K, *size)
     tol = 1e-12 if dtype == torch.float64 else 2e-6
     assert torch.allclose(feat, ref_feat, atol=tol) and torch.allclose(conf, ref_conf, atol=tol)
     assert conf.std() > 1e-2                       # the border taps and the bias are all exercised
