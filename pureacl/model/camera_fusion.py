@@ -61,9 +61,10 @@ def fuse_levels(levels: list[LevelOutput], kp: Keypoints, cameras: Camera, T_cam
     out = []
     for lvl in levels:
         h, w = lvl.feat.shape[-2:]
-        maps = torch.cat([lvl.feat, (lvl.V * lvl.O)[:, None], lvl.V[:, None], lvl.O[:, None]], 1)
         pix = to_level_pixels(p2D, in_size, (h, w)).reshape(B * N, P, 2)
-        s = sample_maps(maps, pix).view(B, N, P, -1)
+        # features and confidences sampled apart: the features keep their memory layout (no concatenation)
+        conf = torch.stack([lvl.V * lvl.O, lvl.V, lvl.O], 1)
+        s = torch.cat([sample_maps(lvl.feat, pix), sample_maps(conf, pix)], -1).view(B, N, P, -1)
         out.append(_fuse(s, vis, mode))
     return p3D, valid, out
 

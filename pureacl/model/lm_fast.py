@@ -182,10 +182,12 @@ def system(mod, problem: LevelProblem, T: torch.Tensor, st: LMSettings
     return out[:, :9].view(-1, 3, 3), out[:, 9:12], out[:, 12], out[:, 13], out[:, 14].long()
 
 
-def grid_costs(mod, problem: LevelProblem, poses: torch.Tensor, st: LMSettings) -> tuple[torch.Tensor, torch.Tensor]:
-    """:func:`pureacl.model.optimizer.grid_costs` in one kernel call -> costs and counts ``[B, G]``."""
+def grid_costs(mod, problem: LevelProblem, poses: torch.Tensor, st: LMSettings,
+               shape: tuple[int, int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`pureacl.model.optimizer.grid_costs` in one kernel call -> costs and counts ``[B, G]``
+    (``shape``: the product grid the poses are, which the kernel checks and exploits)."""
     args = _args(problem)
     cost, n = mod.grid_costs(*args, poses.to(args[0].dtype), ROBUST[st.robust], float(st.robust_scale),
-                             problem.sat.grad_mode != "central")
+                             problem.sat.grad_mode != "central", list(shape or ()))
     return cost.to(poses.dtype), n
 

@@ -432,12 +432,22 @@ class BasinResult:
     poses: torch.Tensor
 
 
+def _grid_half(half: float, step: float) -> int:
+    return max(int(round(half / step)), 0) if step > 0 else 0
+
+
+def pose_grid_shape(xy_m: float, xy_step_m: float, yaw_rad: float, yaw_step_rad: float) -> tuple[int, int, int]:
+    """``(nx, ny, nyaw)`` of :func:`pose_grid`: pose ``(i, j, k)`` is at index ``(i ny + j) nyaw + k``."""
+    n_xy, n_yaw = 2 * _grid_half(xy_m, xy_step_m) + 1, 2 * _grid_half(yaw_rad, yaw_step_rad) + 1
+    return n_xy, n_xy, n_yaw
+
+
 def pose_grid(T_init: torch.Tensor, xy_m: float, xy_step_m: float, yaw_rad: float, yaw_step_rad: float
               ) -> torch.Tensor:
     """``[B, G, 3]`` poses ``T_init + (dx, dy, dyaw)`` on a regular grid over ``+-xy_m`` (map axes)
-    and ``+-yaw_rad``, the prior itself included."""
+    and ``+-yaw_rad``, the prior itself included (the product grid of :func:`pose_grid_shape`)."""
     def axis(half: float, step: float) -> torch.Tensor:
-        n = max(int(round(half / step)), 0) if step > 0 else 0
+        n = _grid_half(half, step)
         return torch.arange(-n, n + 1, dtype=T_init.dtype, device=T_init.device) * (step if n else 0.0)
 
     dx, dyaw = axis(xy_m, xy_step_m), axis(yaw_rad, yaw_step_rad)
@@ -446,12 +456,15 @@ def pose_grid(T_init: torch.Tensor, xy_m: float, xy_step_m: float, yaw_rad: floa
     return T_init[:, None, :] + offsets[None]
 
 
-def grid_costs(problem: LevelProblem, poses: torch.Tensor, st: LMSettings) -> tuple[torch.Tensor, torch.Tensor]:
+def grid_costs(problem: LevelProblem, poses: torch.Tensor, st: LMSettings,
+               shape: tuple[int, int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Mean weighted robust cost ``[B, G]`` (as :func:`evaluate_cost`) and point counts ``[B, G]``
-    at ``poses [B, G, 3]``, in one batched lookup (one kernel call without gradients, :mod:`.lm_fast`)."""
+    at ``poses [B, G, 3]``, in one batched lookup (one kernel call without gradients, :mod:`.lm_fast`).
+    ``shape``: ``(nx, ny, nyaw)`` where the poses are :func:`pose_grid`'s product grid
+    (:func:`pose_grid_shape`), which the kernel evaluates faster; the values are the same."""
     mod = lm_fast.kernels_for(problem, st, lm=False)
     if mod is not None:
-        return lm_fast.grid_costs(mod, problem, poses, st)
+        return lm_fast.grid_costs(mod, problem, poses, st, shape)
     B, G, _ = poses.shape
     P = problem.p3D_body.shape[1]
     sat, D = problem.sat, problem.sat.dim
@@ -492,7 +505,7 @@ def basin_search(problem: LevelProblem, T_init: torch.Tensor, st: LMSettings, xy
     on the ``max_points`` strongest points (:func:`strongest_points`)."""
     problem = strongest_points(problem, max_points)
     poses = pose_grid(T_init, xy_m, xy_step_m, yaw_rad, yaw_step_rad)
-    costs, n = grid_costs(problem, poses, st)
+    costs, n = grid_costs(problem, poses, st, pose_grid_shape(xy_m, xy_step_m, yaw_rad, yaw_step_rad))
     costs = torch.where(n >= st.min_points, costs, torch.full_like(costs, float("inf")))
     c_best, i_best = costs.min(-1)
     T_best = poses.gather(1, i_best[:, None, None].expand(-1, 1, 3))[:, 0]

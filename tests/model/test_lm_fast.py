@@ -23,6 +23,7 @@ from pureacl.model.optimizer import (
     make_sat_level,
     optimize_level,
     pose_grid,
+    pose_grid_shape,
 )
 
 
@@ -135,6 +136,30 @@ def test_grid_costs_equal_reference(kernels, grad_mode, robust):
             out[backend] = grid_costs(prob, poses, settings(backend, robust=robust))
     assert torch.allclose(out["cpp"][0], out["torch"][0], rtol=1e-11, atol=1e-14)
     assert torch.equal(out["cpp"][1], out["torch"][1]) and out["cpp"][1].min() < out["cpp"][1].max()
+
+
+@pytest.mark.parametrize("grad_mode", ["central", "bilinear"])
+@pytest.mark.parametrize("robust", ["cauchy", "huber"])
+def test_grid_costs_on_the_product_grid_equal_reference(kernels, grad_mode, robust):
+    """The product-grid path (pose_grid's shape given) against the PyTorch path and the general kernel path."""
+    prob = random_problem(2, 128, 16, 8, 23, grad_mode)
+    spec = (20.0, 1.5, 0.26, 0.052)                                   # partly off the map
+    poses, shape = pose_grid(initial_poses(2, 23), *spec), pose_grid_shape(*spec)
+    with torch.no_grad():
+        ref = grid_costs(prob, poses, settings("torch", robust=robust))
+        general = grid_costs(prob, poses, settings("cpp", robust=robust))
+        product = grid_costs(prob, poses, settings("cpp", robust=robust), shape)
+    for c, n in (general, product):
+        assert torch.allclose(c, ref[0], rtol=1e-11, atol=1e-14) and torch.equal(n, ref[1])
+    assert ref[1].min() < ref[1].max()
+
+
+def test_grid_costs_refuse_poses_that_are_not_the_stated_grid(kernels):
+    prob = random_problem(1, 32, 8, 8, 29)
+    spec = (3.0, 1.5, 0.1, 0.05)
+    poses = pose_grid(initial_poses(1, 29), *spec)
+    with torch.no_grad(), pytest.raises(RuntimeError, match="product grid"):
+        grid_costs(prob, poses[..., [1, 0, 2]], settings("cpp"), pose_grid_shape(*spec))   # x varies with j
 
 
 def test_basin_search_equals_reference(kernels):

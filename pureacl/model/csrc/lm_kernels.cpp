@@ -47,6 +47,21 @@ struct Robust {
   }
 };
 
+// x where x is +inf, else out; selected on the bits, since a floating-point compare in the select keeps
+// GCC (without -ffast-math) from vectorising the loops that call log1p_pos
+template <typename U, typename T>
+inline T select_inf(T x, T out, U inf_bits) {
+  U xb, ob;
+  std::memcpy(&xb, &x, sizeof xb);
+  std::memcpy(&ob, &out, sizeof ob);
+  const U sel = U(0) - static_cast<U>(xb == inf_bits), r = (xb & sel) | (ob & ~sel);
+  T res;
+  std::memcpy(&res, &r, sizeof res);
+  return res;
+}
+inline double inf_to_inf(double x, double out) { return select_inf<uint64_t>(x, out, 0x7ff0000000000000ULL); }
+inline float inf_to_inf(float x, float out) { return select_inf<uint32_t>(x, out, 0x7f800000U); }
+
 // log1p(x) for x >= 0 in double, branch-free so that loops over points vectorize (std::log1p
 // does not): 1 + x = 2^k m with m in [sqrt(1/2), sqrt(2)), log m = 2 atanh((m - 1) / (m + 1))
 // by its series (|z| < 0.172, 11 terms: below 1e-17), and the rounding of 1 + x corrected to
@@ -77,7 +92,29 @@ inline double log1p_pos(double x) {
   std::memcpy(&kd, &kbits, sizeof kd);
   kd -= 4503599627370496.0;
   const double out = kd * 0.6931471805599453094 + 2.0 * z * p + (x - (y - 1.0)) / y;
-  return x == std::numeric_limits<double>::infinity() ? x : out;
+  return inf_to_inf(x, out);
+}
+
+// log1p_pos in float, for the float kernels' robust costs (whose results are float): the same reduction
+// with six terms of the series (below 2^-24 at |z| < 0.172); 1 + x = 2^k m with k < 2^8, an int32.
+#pragma omp declare simd notinbranch
+inline float log1p_pos(float x) {
+  const float y = 1.0f + x;
+  uint32_t bits;
+  std::memcpy(&bits, &y, sizeof bits);
+  const uint32_t k = (bits - 0x3f3504f3U) >> 23;  // 0x3f3504f3: sqrt(1/2)
+  const uint32_t mbits = bits - (k << 23);
+  float m;
+  std::memcpy(&m, &mbits, sizeof m);
+  const float z = (m - 1.0f) / (m + 1.0f), z2 = z * z;
+  float p = 1.0f / 11;
+  p = p * z2 + 1.0f / 9;
+  p = p * z2 + 1.0f / 7;
+  p = p * z2 + 1.0f / 5;
+  p = p * z2 + 1.0f / 3;
+  p = p * z2 + 1.0f;
+  const float out = static_cast<float>(static_cast<int32_t>(k)) * 0.693147180559945f + 2.0f * z * p + (x - (y - 1.0f)) / y;
+  return inf_to_inf(x, out);
 }
 
 // One sample's satellite level (channels-last) and points (raw pointers into contiguous tensors).
@@ -479,7 +516,8 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
   for (int64_t pb = 0; pb < P; pb += PB) {
     const int64_t pe = std::min(pb + PB, P);
     at::parallel_for(0, G, 64, [&](int64_t g0, int64_t g1) {
-      double rs[PB], ws[PB];
+      scalar_t rs[PB];  // the robust cost in the input precision (as its result)
+      double ws[PB];
       for (int64_t g = g0; g < g1; ++g) {
         const double c = cs[2 * g], sn = cs[2 * g + 1];
         const double tx = static_cast<double>(poses[3 * g]) - m.e0, ty = static_cast<double>(poses[3 * g + 1]) - m.n0;
@@ -505,19 +543,20 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
                             2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) +
                                    a2 * a3 * r[9]);
           const double rr = t.ff[p] - 2.0 * fF + FF;
-          rs[k] = rr > 0.0 ? rr : 0.0;  // the expansion can round below zero
+          rs[k] = static_cast<scalar_t>(rr > 0.0 ? rr * inv_c2 : 0.0);  // the expansion can round below zero
           ws[k++] = wv;
           n += wv > 0.0;
         }
         double sum = 0.0;
         if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2)
-#pragma omp simd reduction(+ : sum)
-          for (int64_t i = 0; i < k; ++i) sum += ws[i] * log1p_pos(rs[i] * inv_c2);
+#pragma omp simd
+          for (int64_t i = 0; i < k; ++i) rs[i] = log1p_pos(rs[i]);
+          for (int64_t i = 0; i < k; ++i) sum += ws[i] * static_cast<double>(rs[i]);
           sum *= c2;
         } else {
           for (int64_t i = 0; i < k; ++i) {
             double rho, drho;
-            rob.eval(rs[i], rho, drho);
+            rob.eval(static_cast<double>(rs[i]) * c2, rho, drho);
             sum += ws[i] * rho;
           }
         }
@@ -532,12 +571,104 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
   }
 }
 
+// grid_costs_one on a product grid (optimizer.pose_grid): pose (i, j, k) at index (i ny + j) nk + k has
+// the x of its i, the y of its j and the yaw of its k. Per yaw and point the map offset is rotated once,
+// and the pixel columns and rows of the nx and ny positions are found once; each of the nx ny samples is
+// then a cell lookup. The samples of one yaw and point go through the robust cost together.
+template <typename scalar_t>
+void grid_costs_product_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* poses, int64_t nx, int64_t ny,
+                            int64_t nk, bool inside, scalar_t* cost, int64_t* count) {
+  const GridTables t = grid_tables(m);
+  const int64_t h = m.h, w = m.w, P = m.P, W2 = t.W2, N2 = t.N2, W1 = t.W1, G = nx * ny * nk, S = nx * ny;
+  const double* dots = t.dots.data_ptr<double>();
+  std::vector<double> xs(nx), ys(ny), yaw(nk), acc(G, 0.0);
+  std::vector<int64_t> cnt(G, 0);
+  for (int64_t i = 0; i < nx; ++i) xs[i] = static_cast<double>(poses[3 * (i * ny * nk)]) - m.e0;
+  for (int64_t j = 0; j < ny; ++j) ys[j] = static_cast<double>(poses[3 * (j * nk) + 1]) - m.n0;
+  for (int64_t k = 0; k < nk; ++k) yaw[k] = static_cast<double>(poses[3 * k + 2]);
+  const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
+  at::parallel_for(0, nk, 1, [&](int64_t k0, int64_t k1) {
+    std::vector<double> ax(nx), ay(ny), ws(S);
+    std::vector<scalar_t> rs(S);  // the robust cost in the input precision (as its result)
+    std::vector<int64_t> col(nx), row(ny), gi(S);
+    for (int64_t k = k0; k < k1; ++k) {
+      const double c = std::cos(yaw[k]), sn = std::sin(yaw[k]);
+      for (int64_t p = 0; p < P; ++p) {
+        const double wg_p = m.wg[p];
+        if (wg_p == 0.0) continue;
+        const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
+        const double dE = c * p0 + sn * p1, dN = sn * p0 - c * p1;
+        for (int64_t i = 0; i < nx; ++i) {  // column (-1: no sample) and fraction of each x
+          const double u = m.cu + (xs[i] + dE) * m.a;
+          const bool ok = (!inside || (u >= -0.5 && u <= w - 0.5)) && u > -1.0 && u < static_cast<double>(w);
+          const double fu = ok ? std::floor(u) : 0.0;
+          col[i] = ok ? static_cast<int64_t>(fu) + 1 : -1;
+          ax[i] = u - fu;
+        }
+        for (int64_t j = 0; j < ny; ++j) {
+          const double v = m.cv - (ys[j] + dN) * m.a;
+          const bool ok = (!inside || (v >= -0.5 && v <= h - 0.5)) && v > -1.0 && v < static_cast<double>(h);
+          const double fv = ok ? std::floor(v) : 0.0;
+          row[j] = ok ? static_cast<int64_t>(fv) + 1 : -1;
+          ay[j] = v - fv;
+        }
+        const double* dp0 = dots + p * N2;
+        const double ffp = t.ff[p];
+        int64_t q = 0;
+        for (int64_t i = 0; i < nx; ++i) {
+          if (col[i] < 0) continue;
+          const double bx = ax[i];
+          for (int64_t j = 0; j < ny; ++j) {
+            if (row[j] < 0) continue;
+            const double by = ay[j];
+            const double a0 = (1.0 - bx) * (1.0 - by), a1 = bx * (1.0 - by), a2 = (1.0 - bx) * by, a3 = bx * by;
+            const double* r = t.cells.data() + (row[j] * W1 + col[i]) * 16;
+            const double wv = (a0 * r[10] + a1 * r[11] + a2 * r[12] + a3 * r[13]) * wg_p;
+            if (wv == 0.0) continue;
+            const double* dp = dp0 + row[j] * W2 + col[i];
+            const double fF = a0 * dp[0] + a1 * dp[1] + a2 * dp[W2] + a3 * dp[W2 + 1];
+            const double FF = a0 * a0 * r[0] + a1 * a1 * r[1] + a2 * a2 * r[2] + a3 * a3 * r[3] +
+                              2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) +
+                                     a2 * a3 * r[9]);
+            const double rr = ffp - 2.0 * fF + FF;
+            rs[q] = static_cast<scalar_t>(rr > 0.0 ? rr * inv_c2 : 0.0);  // the expansion can round below zero
+            ws[q] = wv;
+            gi[q++] = (i * ny + j) * nk + k;
+          }
+        }
+        if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2), vectorised over the samples
+          scalar_t* __restrict rp = rs.data();
+#pragma omp simd
+          for (int64_t e = 0; e < q; ++e) rp[e] = log1p_pos(rp[e]);
+          for (int64_t e = 0; e < q; ++e) {
+            acc[gi[e]] += c2 * ws[e] * static_cast<double>(rs[e]);
+            cnt[gi[e]] += ws[e] > 0.0;
+          }
+        } else {
+          for (int64_t e = 0; e < q; ++e) {
+            double rho, drho;
+            rob.eval(static_cast<double>(rs[e]) * c2, rho, drho);
+            acc[gi[e]] += ws[e] * rho;
+            cnt[gi[e]] += ws[e] > 0.0;
+          }
+        }
+      }
+    }
+  });
+  for (int64_t g = 0; g < G; ++g) {
+    cost[g] = static_cast<scalar_t>(acc[g] / static_cast<double>(cnt[g] > 1 ? cnt[g] : 1));
+    count[g] = cnt[g];
+  }
+}
+
 }  // namespace
 
-// optimizer.grid_costs: mean weighted robust cost and point count (w > 0) at poses [B, G, 3] (grid_costs_one).
+// optimizer.grid_costs: mean weighted robust cost and point count (w > 0) at poses [B, G, 3] (grid_costs_one),
+// or on the product grid of shape (nx, ny, nyaw) that the poses are (grid_costs_product_one; checked).
 std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, const torch::Tensor& p3D,
                                       const torch::Tensor& f, const torch::Tensor& wg, const torch::Tensor& cam,
-                                      const torch::Tensor& poses_in, int64_t robust, double scale, bool inside) {
+                                      const torch::Tensor& poses_in, int64_t robust, double scale, bool inside,
+                                      const std::vector<int64_t>& shape) {
   check_inputs(maps, p3D, f, wg, cam, D);
   const auto maps_cl = channels_last(maps);
   const int64_t B = maps.size(0);
@@ -545,14 +676,28 @@ std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, cons
   TORCH_CHECK(poses.scalar_type() == maps.scalar_type() && poses.dim() == 3 && poses.size(0) == B &&
                   poses.size(2) == 3, "grid_costs: poses [B, G, 3]");
   const int64_t G = poses.size(1);
+  TORCH_CHECK(shape.empty() || (shape.size() == 3 && shape[0] * shape[1] * shape[2] == G),
+              "grid_costs: shape (nx, ny, nyaw) with nx ny nyaw = G");
+  if (!shape.empty()) {  // the poses must be the product grid that the shape says
+    const auto P3 = poses.view({B, shape[0], shape[1], shape[2], 3});
+    TORCH_CHECK(P3.select(4, 0).eq(P3.select(4, 0).narrow(2, 0, 1).narrow(3, 0, 1)).all().item<bool>() &&
+                    P3.select(4, 1).eq(P3.select(4, 1).narrow(1, 0, 1).narrow(3, 0, 1)).all().item<bool>() &&
+                    P3.select(4, 2).eq(P3.select(4, 2).narrow(1, 0, 1).narrow(2, 0, 1)).all().item<bool>(),
+                "grid_costs: the poses are not the product grid of the given shape");
+  }
   auto cost = torch::zeros({B, G}, maps.options());
   auto count = torch::zeros({B, G}, torch::kLong);
   const Robust rob(robust, scale);
   AT_DISPATCH_FLOATING_TYPES(maps.scalar_type(), "grid_costs", [&] {
     for (int64_t b = 0; b < B; ++b) {
       const auto m = view_of<scalar_t>(maps_cl, p3D, f, wg, cam, D, b);
-      grid_costs_one(m, rob, poses.data_ptr<scalar_t>() + b * G * 3, G, inside, cost.data_ptr<scalar_t>() + b * G,
-                     count.data_ptr<int64_t>() + b * G);
+      const scalar_t* pb = poses.data_ptr<scalar_t>() + b * G * 3;
+      if (shape.empty()) {
+        grid_costs_one(m, rob, pb, G, inside, cost.data_ptr<scalar_t>() + b * G, count.data_ptr<int64_t>() + b * G);
+      } else {
+        grid_costs_product_one(m, rob, pb, shape[0], shape[1], shape[2], inside, cost.data_ptr<scalar_t>() + b * G,
+                               count.data_ptr<int64_t>() + b * G);
+      }
     }
   });
   return {cost, count};
