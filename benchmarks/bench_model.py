@@ -45,9 +45,10 @@ NOTES = """\
 Where the time goes
 - Features: the shared U-Net runs twice per frame (ground images, then the 256x256 satellite
   patch). Its cost scales with `backbone.encoder_channels` and the input sizes. Without gradients
-  its convolutions run channels-last and the glue between them is fused in C++
-  (`csrc/unet_kernels.cpp`: GroupNorm + ReLU in place, upsampling into the skip concatenation, the
-  unit features written channels-first); what is left is the convolutions, near the core's peak.
+  its convolutions run channels-last (weights kept channels-last per module) and the glue between
+  them is fused in C++ (`csrc/unet_kernels.cpp`: the input concatenation written channels-last,
+  GroupNorm + ReLU in place, upsampling into the skip concatenation, both heads of a level as one
+  matrix product per pixel); what is left is the convolutions, near the core's peak.
 - Rigs: by default each runs with its shipped weights and settings (front: `pureacl_front.pt`,
   1024 keypoints, basin search on; 4 cameras: `pureacl_surround.pt`, 192x128, 256 keypoints per
   camera, no basin search); `--checkpoint CK` times one checkpoint on both.
@@ -57,7 +58,8 @@ Where the time goes
   Gram matrix of (r, dF/du, dF/dv), the reduced 3x3 normal equations accumulated in double and a
   closed-form 3x3 Cholesky solve, with no tensor operation or Python between iterations. The
   maps are built channels-last in one pass (`make_sat_level`), the covariance sums and the basin
-  grid (one kernel call over all poses, a vectorised log1p) likewise. The "PyTorch path" rows
+  grid (one kernel call over the product grid of poses: dot tables f.F per point and pixel, the
+  columns and rows found once per yaw and point, a vectorised log1p) likewise. The "PyTorch path" rows
   time the reference path (`optimizer.backend=torch`), which training uses (autograd) and which
   runs wherever the kernels cannot be built (one warning): ~35 tensor operations per iteration,
   bound by per-operation overhead. `torch.compile` of that iteration was slower than eager.

@@ -134,8 +134,8 @@ class UNet(nn.Module):
                        ) -> list[LevelOutput]:
         """:meth:`forward` on a CPU without gradients, channels-last, with the glue between the convolutions
         fused (``csrc/unet_kernels.cpp``: GroupNorm + ReLU in place, upsampling written into the skip
-        concatenation, both heads of a level as one matrix product per pixel with the unit features and the
-        confidences written channels-first). Equal to the module path to float rounding."""
+        concatenation, both heads of a level as one matrix product per pixel: the unit features written
+        channels-last, the confidences channels-first). Equal to the module path to float rounding."""
         x = x.contiguous(memory_format=torch.channels_last)
         skips = []
         for stage in self.encoder:
@@ -189,6 +189,8 @@ def _channels_last_weight(conv: nn.Conv2d) -> torch.Tensor:
     """``conv``'s weight in channels-last memory, kept on the module until the weight changes (its version
     counter or storage): oneDNN otherwise reorders a contiguous weight on every call (~0.5 ms per front frame)."""
     w = conv.weight
+    if w.is_inference():   # no version counter to tell a change by: converted on every call
+        return w.contiguous(memory_format=torch.channels_last)
     key = (w._version, w.data_ptr(), w.dtype)
     kept = conv.__dict__.get("_weight_cl")
     if kept is None or kept[0] != key:

@@ -138,3 +138,17 @@ def test_candidate_mask_is_kept_per_calibration(build):
     ref = candidate_mask(flat_cams, Pose3(high.R.flatten(0, 1), high.t.flatten(0, 1)), (128, 192),
                          tuple(grd[-1].V.shape[-2:]), model.conf["keypoints"]["max_distance"])
     assert torch.equal(model._ground_emb_cache[key], ref)
+
+
+def test_fused_unet_takes_weights_made_in_inference_mode(kernels):
+    """Weights that are inference tensors (a model built under torch.inference_mode) have no version
+    counter; the fused path still runs and equals the module path."""
+    with torch.inference_mode():
+        net = random_unet()
+        x = torch.rand(1, 6, 32, 48, dtype=torch.float64)
+        fused = net(x)[-1].feat
+    with torch.inference_mode(), pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PUREACL_LM_BACKEND", "torch")
+        ref = net(x)[-1].feat
+    assert net.encoder[0][0][0].weight.is_inference()
+    assert torch.allclose(fused, ref, atol=1e-10)
