@@ -181,22 +181,35 @@ def _block_fused(block: nn.Sequential, x: torch.Tensor, kernels) -> torch.Tensor
     y = F.conv2d(x, _channels_last_weight(conv), conv.bias, conv.stride, conv.padding, conv.dilation, conv.groups)
     y = y.contiguous(memory_format=torch.channels_last)
     if isinstance(norm, nn.GroupNorm):
-        return kernels.group_norm_relu_(y, norm.num_groups, norm.weight, norm.bias, norm.eps)
+        return kernels.group_norm_relu_(y, norm.num_groups, *_group_norm_affine(norm), norm.eps)
     return F.relu(norm(y))
 
 
-def _channels_last_weight(conv: nn.Conv2d) -> torch.Tensor:
-    """``conv``'s weight in channels-last memory, kept on the module until the weight changes (its version
-    counter or storage): oneDNN otherwise reorders a contiguous weight on every call (~0.5 ms per front frame)."""
-    w = conv.weight
-    if w.is_inference():   # no version counter to tell a change by: converted on every call
-        return w.contiguous(memory_format=torch.channels_last)
-    key = (w._version, w.data_ptr(), w.dtype)
-    kept = conv.__dict__.get("_weight_cl")
+def _kept(module: nn.Module, slot: str, sources: tuple[torch.Tensor, ...], make):
+    """``make()``, a value derived from the tensors ``sources`` of ``module``, kept on the module until one of
+    them changes (its version counter or storage); computed every call for inference tensors, which have no
+    version counter."""
+    if any(t.is_inference() for t in sources):
+        return make()
+    key = tuple((t._version, t.data_ptr(), t.dtype) for t in sources)
+    kept = module.__dict__.get(slot)
     if kept is None or kept[0] != key:
-        kept = (key, w.detach().contiguous(memory_format=torch.channels_last))
-        conv.__dict__["_weight_cl"] = kept
+        kept = (key, make())
+        module.__dict__[slot] = kept
     return kept[1]
+
+
+def _channels_last_weight(conv: nn.Conv2d) -> torch.Tensor:
+    """``conv``'s weight in channels-last memory (:func:`_kept`): oneDNN otherwise reorders a contiguous weight
+    on every call (~0.5 ms per front frame)."""
+    w = conv.weight
+    return _kept(conv, "_weight_cl", (w,), lambda: w.detach().contiguous(memory_format=torch.channels_last))
+
+
+def _group_norm_affine(norm: nn.GroupNorm) -> tuple[torch.Tensor, torch.Tensor]:
+    """GroupNorm's weight and bias in float64, the kernel's precision for them (:func:`_kept`)."""
+    return _kept(norm, "_affine_f64", (norm.weight, norm.bias),
+                 lambda: (norm.weight.detach().double().contiguous(), norm.bias.detach().double().contiguous()))
 
 
 def unit_channels(x: torch.Tensor) -> torch.Tensor:

@@ -64,22 +64,28 @@ def fuse_levels(levels: list[LevelOutput], kp: Keypoints, cameras: Camera, T_cam
         pix = to_level_pixels(p2D, in_size, (h, w)).reshape(B * N, P, 2)
         # features and confidences sampled apart: the features keep their memory layout (no concatenation)
         conf = torch.stack([lvl.V * lvl.O, lvl.V, lvl.O], 1)
-        s = torch.cat([sample_maps(lvl.feat, pix), sample_maps(conf, pix)], -1).view(B, N, P, -1)
-        out.append(_fuse(s, vis, mode))
+        out.append(_fuse(sample_maps(lvl.feat, pix).view(B, N, P, -1), sample_maps(conf, pix).view(B, N, P, 3),
+                         vis, mode))
     return p3D, valid, out
 
 
-def _fuse(s: torch.Tensor, vis: torch.Tensor, mode: str) -> GroundPoints:
-    """``s [B, N, P, D + 3]`` samples (features, V*O, V, O), ``vis [B, N, P]``."""
-    D = s.shape[-1] - 3
+def _fuse(s_f: torch.Tensor, s_c: torch.Tensor, vis: torch.Tensor, mode: str) -> GroundPoints:
+    """Feature samples ``s_f [B, N, P, D]``, confidence samples ``s_c [B, N, P, 3]`` (V*O, V, O), ``vis [B, N, P]``."""
     if mode == "max":
-        score = torch.where(vis, s[..., D], torch.full_like(s[..., D], -1.0))
-        cam = score.argmax(1)  # [B, P]
-        g = s.gather(1, cam[:, None, :, None].expand(-1, 1, -1, s.shape[-1])).squeeze(1)
+        if s_f.shape[1] == 1:   # one camera: it supplies every point (the argmax over one camera)
+            g_f, g_c = s_f[:, 0], s_c[:, 0]
+            cam = torch.zeros(g_f.shape[:2], dtype=torch.long, device=g_f.device)
+        else:
+            score = torch.where(vis, s_c[..., 0], torch.full_like(s_c[..., 0], -1.0))
+            cam = score.argmax(1)  # [B, P]
+            idx = cam[:, None, :, None]
+            g_f = s_f.gather(1, idx.expand(-1, 1, -1, s_f.shape[-1])).squeeze(1)
+            g_c = s_c.gather(1, idx.expand(-1, 1, -1, 3)).squeeze(1)
     elif mode == "mean":
-        m = vis.to(s.dtype).unsqueeze(-1)
-        g = (s * m).sum(1) / m.sum(1).clamp(min=1)
-        cam = torch.full(g.shape[:2], -1, dtype=torch.long, device=g.device)
+        m = vis.to(s_f.dtype).unsqueeze(-1)
+        n = m.sum(1).clamp(min=1)
+        g_f, g_c = (s_f * m).sum(1) / n, (s_c * m).sum(1) / n
+        cam = torch.full(g_f.shape[:2], -1, dtype=torch.long, device=g_f.device)
     else:
         raise ValueError(f"unknown fusion mode {mode!r} (max, mean)")
-    return GroundPoints(F.normalize(g[..., :D], dim=-1), g[..., D + 1], g[..., D + 2], cam)
+    return GroundPoints(F.normalize(g_f, dim=-1), g_c[..., 1], g_c[..., 2], cam)

@@ -63,17 +63,19 @@ def test_level_heads_equal_the_two_convolutions(kernels, C, D, K, size, dtype):
 
 
 def test_fused_unet_follows_weight_updates(kernels):
-    """The channels-last copies of the convolution weights are refreshed when a weight changes in place."""
+    """The kept copies of the convolution weights (channels-last) and of the GroupNorm affines (float64) are
+    refreshed when a weight changes in place."""
     net = random_unet()
     x = torch.rand(1, 6, 64, 96, generator=torch.Generator().manual_seed(9), dtype=torch.float64)
+    conv, norm = net.encoder[0][0][0], net.encoder[0][0][1]
     with torch.no_grad():
         before = net(x)[-1].feat
-        net.encoder[0][0][0].weight.mul_(-1.5)   # as an optimizer step does
-        after = net(x)[-1].feat
-        net.encoder[0][0][0].weight.div_(-1.5)
-        again = net(x)[-1].feat
-    assert not torch.allclose(before, after, atol=1e-3)
-    assert torch.allclose(before, again, atol=1e-12)
+        for p in (conv.weight, norm.bias):
+            p.mul_(-1.5)                          # in place, as an optimizer step does
+            after = net(x)[-1].feat
+            p.div_(-1.5)
+            assert not torch.allclose(before, after, atol=1e-3)
+            assert torch.allclose(before, net(x)[-1].feat, atol=1e-12)
 
 
 def test_the_kernels_refuse_tensors_that_are_not_channels_last(kernels):
