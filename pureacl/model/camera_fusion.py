@@ -88,4 +88,5 @@ def _fuse(s_f: torch.Tensor, s_c: torch.Tensor, vis: torch.Tensor, mode: str) ->
         cam = torch.full(g_f.shape[:2], -1, dtype=torch.long, device=g_f.device)
     else:
         raise ValueError(f"unknown fusion mode {mode!r} (max, mean)")
-    return GroundPoints(F.normalize(g_f, dim=-1), g_c[..., 1], g_c[..., 2], cam)
+    # contiguous first: the samples are a transposed view, over which the norm's reduction is ~5x slower
+    return GroundPoints(F.normalize(g_f.contiguous(), dim=-1), g_c[..., 1], g_c[..., 2], cam)
