@@ -64,18 +64,45 @@ def satellite_embedding(sat_camera: OrthoCamera, T_init: Pose2, size: tuple[int,
         [B, 3, H, W] embedding.
     """
     h, w = size
-    cam, T = sat_camera.data, T_init.data.to(sat_camera.data.dtype)
-    lead = cam.shape[:-1]
-    cam, T = cam.reshape(-1, cam.shape[-1]), T.reshape(-1, 3)
-    sc = OrthoCamera(cam)
-    u = torch.arange(w, dtype=cam.dtype, device=cam.device)
-    v = torch.arange(h, dtype=cam.dtype, device=cam.device)
-    east = sc.origin[:, :1] + (u - sc.c[:, :1]) * sc.mpp[:, None] - T[:, :1]     # [B, W] map E - t_E
-    north = sc.origin[:, 1:] - (v - sc.c[:, 1:]) * sc.mpp[:, None] - T[:, 1:2]   # [B, H] map N - t_N
-    cos, sin = T[:, 2:].cos(), T[:, 2:].sin()
+    lead = sat_camera.data.shape[:-1]
+    east, north, cos, sin = _satellite_axes(sat_camera, T_init, size)
     dx = (cos * east)[:, None, :] + (sin * north)[:, :, None]                   # [B, H, W] body x (forward)
     dy = (-sin * east)[:, None, :] + (cos * north)[:, :, None]                  # body y
     dist = torch.sqrt(dx * dx + dy * dy)
     heading = dx / dist.clamp(min=EPS)
     emb = torch.stack([heading, dist / max_distance, torch.full_like(dist, sat_height)], 1)
     return emb.reshape(*lead, 3, h, w)
+
+
+def _satellite_axes(sat_camera: OrthoCamera, T_init: Pose2, size: tuple[int, int]
+                    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The outer sum's terms of :func:`satellite_embedding`: ``east [B, W]`` (map E - t_E per column),
+    ``north [B, H]`` (map N - t_N per row) and the prior's ``cos``, ``sin`` ``[B, 1]``."""
+    h, w = size
+    cam, T = sat_camera.data, T_init.data.to(sat_camera.data.dtype)
+    cam, T = cam.reshape(-1, cam.shape[-1]), T.reshape(-1, 3)
+    sc = OrthoCamera(cam)
+    u = torch.arange(w, dtype=cam.dtype, device=cam.device)
+    v = torch.arange(h, dtype=cam.dtype, device=cam.device)
+    east = sc.origin[:, :1] + (u - sc.c[:, :1]) * sc.mpp[:, None] - T[:, :1]
+    north = sc.origin[:, 1:] - (v - sc.c[:, 1:]) * sc.mpp[:, None] - T[:, 1:2]
+    return east, north, T[:, 2:].cos(), T[:, 2:].sin()
+
+
+def satellite_input(sat_image: torch.Tensor, sat_camera: OrthoCamera, T_init: Pose2, max_distance: float = 200.0,
+                    sat_height: float = -1.0) -> torch.Tensor:
+    """``[B, 6, H, W]``: the patch ``sat_image [B, 3, H, W]`` and its :func:`satellite_embedding`, the satellite
+    U-Net's input. Where the U-Net's fused inference path runs (no gradients, a CPU, the kernels built) it is
+    computed in one pass into channels-last memory (``csrc/unet_kernels.cpp``), equal to float rounding."""
+    size = tuple(sat_image.shape[-2:])
+    if not torch.is_grad_enabled() and sat_image.device.type == "cpu" and sat_image.dim() == 4:
+        from . import lm_fast
+
+        kernels = lm_fast.kernels_for_maps(sat_image, "auto")
+        if kernels is not None:
+            east, north, cos, sin = _satellite_axes(sat_camera, T_init, size)
+            return kernels.satellite_input(sat_image, east, north, torch.cat([cos, sin], -1), float(max_distance),
+                                           float(sat_height), EPS)
+    from .backbone import cat_inputs
+
+    return cat_inputs([sat_image, satellite_embedding(sat_camera, T_init, size, max_distance, sat_height)])

@@ -106,7 +106,8 @@ def extension(required: bool = False):
                 out = build_dir()
                 out.mkdir(parents=True, exist_ok=True)
                 log.info("loading the LM C++ kernels from %s (the first build takes about a minute)", out)
-                flags = ["-O3", "-fopenmp-simd", *ARCH_FLAGS.get(cpu_capability(), [])]
+                # -fno-math-errno: sqrt without its errno branch, so that loops with it vectorise
+                flags = ["-O3", "-fopenmp-simd", "-fno-math-errno", *ARCH_FLAGS.get(cpu_capability(), [])]
                 with build_guard(out):
                     _state["module"] = load("pureacl_lm_kernels", [str(p) for p in SOURCES], extra_cflags=flags,
                                             build_directory=str(out), verbose=False)

@@ -24,7 +24,7 @@ from ..geometry.conventions import wrap_angle
 from .backbone import UNet, cat_inputs
 from .camera_fusion import fuse_levels
 from .conf import default_model_conf
-from .embedding import ground_embedding, satellite_embedding
+from .embedding import ground_embedding, satellite_embedding, satellite_input
 from .keypoints import candidate_mask, detect_keypoints, merged_confidence, sample_maps
 from .optimizer import (
     BasinResult,
@@ -175,8 +175,7 @@ class PureACL(nn.Module):
             if e["sat_reference"] == "area":
                 off = torch.as_tensor(e["sat_reference_offset_m"], dtype=T_init.data.dtype, device=T_init.data.device)
                 T_emb = Pose2(torch.cat([T_init.data[:, :2] + off, torch.zeros_like(T_init.data[:, 2:])], -1))
-            emb_s = satellite_embedding(sat_camera, T_emb, tuple(sat_image.shape[-2:]), e["max_distance"],
-                                        e["sat_height"])
+            return self.backbone(satellite_input(sat_image, sat_camera, T_emb, e["max_distance"], e["sat_height"]))
         return self.backbone(cat_inputs([sat_image, emb_s]))
 
     def _head_embeddings(self, sat_image, sat_camera: OrthoCamera, T_init: Pose2) -> list[torch.Tensor]:

@@ -154,3 +154,20 @@ def test_fused_unet_takes_weights_made_in_inference_mode(kernels):
         ref = net(x)[-1].feat
     assert net.encoder[0][0][0].weight.is_inference()
     assert torch.allclose(fused, ref, atol=1e-10)
+
+
+@pytest.mark.parametrize("dtype, tol", [(torch.float64, 1e-12), (torch.float32, 1e-5)])
+def test_satellite_input_equals_the_image_and_its_embedding(kernels, dtype, tol):
+    from pureacl.geometry import OrthoCamera, Pose2
+    from pureacl.model.embedding import satellite_embedding, satellite_input
+
+    cam = OrthoCamera(torch.stack([OrthoCamera.centred(96, 64, 0.32, 3.0, -7.0).data,
+                                   OrthoCamera.centred(96, 64, 0.2, -40.0, 12.5).data]).to(dtype))
+    T = Pose2(torch.tensor([[1.0, -2.0, 0.7], [-38.0, 10.0, -2.9]], dtype=dtype))
+    image = torch.rand(2, 3, 64, 96, generator=torch.Generator().manual_seed(10), dtype=dtype)
+    with torch.no_grad():
+        out = satellite_input(image, cam, T, 150.0, -1.0)
+    ref = torch.cat([image, satellite_embedding(cam, T, (64, 96), 150.0, -1.0)], 1)
+    assert out.is_contiguous(memory_format=torch.channels_last) and out.shape == ref.shape
+    assert torch.allclose(out, ref, atol=tol, rtol=0)
+    assert ref[:, 3].std() > 0.1 and ref[:, 4].std() > 0.01     # heading and distance vary over the patch

@@ -710,6 +710,8 @@ torch::Tensor upsample_cat(const torch::Tensor& y, const torch::Tensor& skip);
 std::vector<torch::Tensor> level_heads(const torch::Tensor& x, const torch::Tensor& Wf, const torch::Tensor& bf,
                                        const torch::Tensor& Wc, const torch::Tensor& bc);
 torch::Tensor cat_channels_last(const std::vector<torch::Tensor>& parts);
+torch::Tensor satellite_input(const torch::Tensor& image, const torch::Tensor& east, const torch::Tensor& north,
+                              const torch::Tensor& cos_sin, double max_distance, double sat_height, double eps);
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("sat_level", &sat_level, "channels-last satellite maps of one level (optimizer.make_sat_level)");
@@ -720,4 +722,5 @@ PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.def("upsample_cat", &upsample_cat, "channels-last cat([bilinear upsample of y to skip's size, skip], 1)");
   m.def("level_heads", &level_heads, "the feature and confidence heads of one level in one pass");
   m.def("cat_channels_last", &cat_channels_last, "torch.cat(parts, 1) written channels-last");
+  m.def("satellite_input", &satellite_input, "the satellite patch and its embedding, channels-last");
 }

@@ -6,7 +6,8 @@
 //                      into the concatenation [up(y), skip] that the decoder convolution reads;
 //   level_heads        both heads of an output level (the 1x1 features, made unit, and the 3x3
 //                      confidences with their sigmoid) as one matrix product per pixel;
-//   cat_channels_last  the input's concatenation [image, embedding] written channels-last.
+//   cat_channels_last  the input's concatenation [image, embedding] written channels-last;
+//   satellite_input    the satellite patch and its embedding computed into that input in one pass.
 // Each equals its PyTorch composition to float rounding (tests/model/test_unet_fast.py).
 #include <torch/extension.h>
 
@@ -367,6 +368,65 @@ torch::Tensor cat_channels_last(const std::vector<torch::Tensor>& parts_in) {
             for (int64_t x = 0; x < W; ++x) d[x * C] = s[x];
           }
           c0 += Ci;
+        }
+      }
+    });
+  });
+  return out;
+}
+
+namespace {
+
+// heading and scaled distance of one row of the satellite embedding (vectorised; written out interleaved)
+template <typename scalar_t>
+void satellite_row(const scalar_t* __restrict e, scalar_t n, scalar_t c, scalar_t s, scalar_t max_distance, scalar_t eps,
+                   int64_t W, scalar_t* __restrict heading, scalar_t* __restrict dist) {
+  const scalar_t ms = -s, sn = s * n, cn = c * n;
+#pragma omp simd
+  for (int64_t x = 0; x < W; ++x) {
+    const scalar_t dx = c * e[x] + sn, dy = ms * e[x] + cn;  // the outer sums of the embedding
+    const scalar_t d = std::sqrt(dx * dx + dy * dy);
+    heading[x] = dx / (d > eps ? d : eps);
+    dist[x] = d / max_distance;
+  }
+}
+
+}  // namespace
+
+// The satellite U-Net's input in one pass, channels-last [B, 6, H, W]: the patch's RGB and its embedding
+// relative to the prior (embedding.satellite_embedding: the body-frame offset of pixel (y, x) is
+// (c e_x + s n_y, -s e_x + c n_y) from the column term e [B, W] and the row term n [B, H]; heading
+// dx / max(dist, eps), dist / max_distance and the constant height), each as that function computes it.
+torch::Tensor satellite_input(const torch::Tensor& image_in, const torch::Tensor& east_in, const torch::Tensor& north_in,
+                              const torch::Tensor& cos_sin_in, double max_distance, double sat_height, double eps) {
+  TORCH_CHECK(image_in.device().is_cpu() && image_in.dim() == 4 && image_in.size(1) == 3,
+              "satellite_input: image [B, 3, H, W] on the CPU");
+  const auto image = image_in.contiguous();
+  const int64_t B = image.size(0), H = image.size(2), W = image.size(3);
+  const auto east = east_in.to(image.scalar_type()).contiguous(), north = north_in.to(image.scalar_type()).contiguous();
+  const auto cs = cos_sin_in.to(image.scalar_type()).contiguous();
+  TORCH_CHECK(east.numel() == B * W && north.numel() == B * H && cs.numel() == 2 * B, "satellite_input: shapes");
+  auto out = torch::empty({B, 6, H, W}, image.options().memory_format(at::MemoryFormat::ChannelsLast));
+  AT_DISPATCH_FLOATING_TYPES(image.scalar_type(), "satellite_input", [&] {
+    const scalar_t *img = image.data_ptr<scalar_t>(), *ep = east.data_ptr<scalar_t>(), *np = north.data_ptr<scalar_t>();
+    const scalar_t* csp = cs.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    const scalar_t md = static_cast<scalar_t>(max_distance), sh = static_cast<scalar_t>(sat_height),
+                   ev = static_cast<scalar_t>(eps);
+    at::parallel_for(0, B * H, 8, [&](int64_t r0, int64_t r1) {
+      std::vector<scalar_t> hd(W), ds(W);
+      for (int64_t r = r0; r < r1; ++r) {
+        const int64_t b = r / H, y = r % H;
+        satellite_row(ep + b * W, np[b * H + y], csp[2 * b], csp[2 * b + 1], md, ev, W, hd.data(), ds.data());
+        const scalar_t *R = img + (b * 3 * H + y) * W, *G = R + H * W, *Bl = G + H * W;
+        scalar_t* px = o + r * W * 6;
+        for (int64_t x = 0; x < W; ++x, px += 6) {
+          px[0] = R[x];
+          px[1] = G[x];
+          px[2] = Bl[x];
+          px[3] = hd[x];
+          px[4] = ds[x];
+          px[5] = sh;
         }
       }
     });
