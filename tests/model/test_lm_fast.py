@@ -154,6 +154,23 @@ def test_grid_costs_on_the_product_grid_equal_reference(kernels, grad_mode, robu
     assert ref[1].min() < ref[1].max()
 
 
+def test_grid_costs_in_float32_equal_reference(kernels):
+    """Float maps take the float log1p of the Cauchy cost: equal to the PyTorch path to float rounding."""
+    p64 = random_problem(2, 128, 16, 8, 31)
+    sat = p64.sat
+    f32 = lambda t: t.float()  # noqa: E731
+    prob = LevelProblem(f32(p64.p3D_body), p64.valid, f32(p64.f_grd), f32(p64.w_grd),
+                        type(sat)(f32(sat.maps), OrthoCamera(f32(sat.camera.data)), sat.dim, sat.grad_mode))
+    spec = (20.0, 1.5, 0.26, 0.052)
+    poses = pose_grid(initial_poses(2, 31).float(), *spec)
+    with torch.no_grad():
+        ref = grid_costs(prob, poses, settings("torch"))
+        for shape in (None, pose_grid_shape(*spec)):
+            cost, n = grid_costs(prob, poses, settings("cpp"), shape)
+            assert cost.dtype == torch.float32 and torch.equal(n, ref[1])
+            assert torch.allclose(cost, ref[0], rtol=2e-6, atol=1e-9)
+
+
 def test_grid_costs_refuse_poses_that_are_not_the_stated_grid(kernels):
     prob = random_problem(1, 32, 8, 8, 29)
     spec = (3.0, 1.5, 0.1, 0.05)
