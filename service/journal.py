@@ -76,6 +76,13 @@ class Journal:
                                     (vehicle, kind)).fetchall()
         return [r[0] for r in rows]
 
+    def published(self, vehicle: str, kind: str) -> list[dict]:
+        """The published poses of one vehicle and kind, in stamp order, as :meth:`record_pose` stored them."""
+        with self._lock:
+            rows = self._db.execute("SELECT data FROM poses WHERE vehicle = ? AND kind = ? ORDER BY stamp",
+                                    (vehicle, kind)).fetchall()
+        return [json.loads(d) for (d,) in rows]
+
     def vehicles(self) -> list[str]:
         with self._lock:
             return [r[0] for r in self._db.execute("SELECT DISTINCT vehicle FROM measurements").fetchall()]

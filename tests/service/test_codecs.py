@@ -290,4 +290,5 @@ def test_journal_records_and_suppresses_duplicate_stamps(tmp_path):
     j = Journal(tmp_path / "j.sqlite")
     assert [r["type"] for r in j.measurements("car1")] == ["odom", "frame"]
     assert j.published_stamps("car1", "fused") == [1.1] and sorted(j.vehicles()) == ["car1", "car2"]
+    assert j.published("car1", "fused") == [{"x": 1}] and j.published("car2", "fused") == []
     j.close()
