@@ -189,9 +189,10 @@ def _kept(module: nn.Module, slot: str, sources: tuple[torch.Tensor, ...], make)
     """``make()``, a value derived from the tensors ``sources`` of ``module``, kept on the module until one of
     them changes (its version counter or storage); computed every call for inference tensors, which have no
     version counter."""
-    if any(t.is_inference() for t in sources):
+    try:
+        key = [(t._version, t.data_ptr(), t.dtype) for t in sources]
+    except RuntimeError:   # an inference tensor: no version counter
         return make()
-    key = tuple((t._version, t.data_ptr(), t.dtype) for t in sources)
     kept = module.__dict__.get(slot)
     if kept is None or kept[0] != key:
         kept = (key, make())
