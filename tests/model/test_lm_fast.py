@@ -90,6 +90,21 @@ def test_level_equals_reference_on_a_known_field(kernels, build, float64):
     assert (res["cpp"][0] - T_gt).abs().max() < 1e-3
 
 
+def test_level_in_float32_equals_reference(kernels, build):
+    """Float maps with D = 16 take the kernel's vectorised Gram sums: the same LM to float rounding."""
+    T_gt = torch.tensor([[1.0, -2.0, 0.3], [-0.5, 0.7, -1.2]])
+    cam = OrthoCamera(sat_cams(2, 4).data.float())
+    prob = build.known_problem(T_gt, cam, 12.0, D=16, P=300)
+    T0 = T_gt + torch.tensor([[2.0, -1.5, 0.1], [-1.0, 2.0, -0.12]])
+    res = {}
+    for backend in ("torch", "cpp"):
+        with torch.no_grad():
+            res[backend] = optimize_level(prob, T0, 20, 0.01, settings(backend, early_stop=False))
+    assert res["cpp"][0].dtype == torch.float32
+    assert torch.allclose(res["cpp"][0], res["torch"][0], rtol=0, atol=2e-5), (res["cpp"][0] - res["torch"][0])
+    assert (res["cpp"][0] - T_gt).abs().max() < 1e-3
+
+
 def test_failed_and_starved_samples_take_no_step(kernels):
     prob = random_problem(3, 64, 8, 4, 5)
     prob.valid[1] = False  # no points

@@ -18,7 +18,12 @@
 #include <cstdint>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 #include <vector>
+
+#if defined(__AVX2__) && defined(__FMA__)
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -183,6 +188,38 @@ inline bool sample(const View<scalar_t>& m, double u, double v, const int64_t nc
   return true;
 }
 
+#if defined(__AVX2__) && defined(__FMA__)
+// The six Gram sums over D = 16 float channels of (r = F - f, G_u, G_v), s = [F, G_u, G_v]: two vectors per
+// term, then the six horizontal sums by one tree of hadds (instead of six separate reductions).
+inline void gram16(const float* __restrict s, const float* __restrict f, float& rr, float& ur, float& vr, float& uu,
+                   float& uv, float& vv) {
+  const __m256 r0 = _mm256_sub_ps(_mm256_loadu_ps(s), _mm256_loadu_ps(f));
+  const __m256 r1 = _mm256_sub_ps(_mm256_loadu_ps(s + 8), _mm256_loadu_ps(f + 8));
+  const __m256 a0 = _mm256_loadu_ps(s + 16), a1 = _mm256_loadu_ps(s + 24);
+  const __m256 b0 = _mm256_loadu_ps(s + 32), b1 = _mm256_loadu_ps(s + 40);
+  const __m256 t_rr = _mm256_fmadd_ps(r1, r1, _mm256_mul_ps(r0, r0));
+  const __m256 t_ur = _mm256_fmadd_ps(a1, r1, _mm256_mul_ps(a0, r0));
+  const __m256 t_vr = _mm256_fmadd_ps(b1, r1, _mm256_mul_ps(b0, r0));
+  const __m256 t_uu = _mm256_fmadd_ps(a1, a1, _mm256_mul_ps(a0, a0));
+  const __m256 t_uv = _mm256_fmadd_ps(a1, b1, _mm256_mul_ps(a0, b0));
+  const __m256 t_vv = _mm256_fmadd_ps(b1, b1, _mm256_mul_ps(b0, b0));
+  const __m256 h0 = _mm256_hadd_ps(t_rr, t_ur), h1 = _mm256_hadd_ps(t_vr, t_uu), h2 = _mm256_hadd_ps(t_uv, t_vv);
+  const __m256 q0 = _mm256_hadd_ps(h0, h1);  // per 128-bit half: rr ur vr uu
+  const __m256 q1 = _mm256_hadd_ps(h2, h2);  // per half: uv vv uv vv
+  const __m128 s0 = _mm_add_ps(_mm256_castps256_ps128(q0), _mm256_extractf128_ps(q0, 1));
+  const __m128 s1 = _mm_add_ps(_mm256_castps256_ps128(q1), _mm256_extractf128_ps(q1, 1));
+  alignas(16) float o[8];
+  _mm_store_ps(o, s0);
+  _mm_store_ps(o + 4, s1);
+  rr = o[0];
+  ur = o[1];
+  vr = o[2];
+  uu = o[3];
+  uv = o[4];
+  vv = o[5];
+}
+#endif
+
 // Sums at pose T of one sample: Hq (H / a^2, 6 upper entries 00 01 02 11 12 22), gq (g / a),
 // sum W s, sum w rho and the numbers of points with w != 0 (the LM's count) and w > 0 (covariance's).
 struct Sums {
@@ -214,15 +251,22 @@ Sums sums_at(const View<scalar_t>& m, const Robust& rob, double tx, double ty, d
     const scalar_t *gu = s + D, *gv = s + 2 * D;
     // the per-point Gram matrix of (r, G_u, G_v) in the input precision (as the PyTorch path)
     scalar_t rr = 0, ur = 0, vr = 0, uu = 0, uv = 0, vv = 0;
+#if defined(__AVX2__) && defined(__FMA__)
+    if constexpr (DT == 16 && std::is_same_v<scalar_t, float>) {
+      gram16(s, f, rr, ur, vr, uu, uv, vv);
+    } else
+#endif
+    {
 #pragma omp simd reduction(+ : rr, ur, vr, uu, uv, vv)
-    for (int64_t d = 0; d < D; ++d) {
-      const scalar_t r = s[d] - f[d], a = gu[d], b = gv[d];
-      rr += r * r;
-      ur += a * r;
-      vr += b * r;
-      uu += a * a;
-      uv += a * b;
-      vv += b * b;
+      for (int64_t d = 0; d < D; ++d) {
+        const scalar_t r = s[d] - f[d], a = gu[d], b = gv[d];
+        rr += r * r;
+        ur += a * r;
+        vr += b * r;
+        uu += a * a;
+        uv += a * b;
+        vv += b * b;
+      }
     }
     scalar_t rho_t, drho_t;
     if (Cov) {
