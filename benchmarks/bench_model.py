@@ -83,13 +83,20 @@ def make_inputs(N: int, W: int, H: int, S: int = 256) -> dict:
             "T_init": Pose2(torch.zeros(1, 3))}
 
 
-def best_of(fn: Callable[[], object], repeats: int) -> tuple[float, float, float]:
-    """Best and median wall time and best process CPU time (ms) over ``repeats`` runs."""
+def _no_sync() -> None:
+    return None
+
+
+def best_of(fn: Callable[[], object], repeats: int, sync: Callable[[], None] = _no_sync) -> tuple[float, float, float]:
+    """Best and median wall time and best process CPU time (ms) over ``repeats`` runs (``sync``: waits for the
+    device's queued work, e.g. ``torch.cuda.synchronize``, before each clock reading)."""
     fn()  # warm-up
+    sync()
     wall, cpu = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
         fn()
+        sync()
         wall.append((time.perf_counter() - t) * 1e3)
         cpu.append((time.process_time() - c) * 1e3)
     return min(wall), statistics.median(wall), min(cpu)
@@ -97,12 +104,13 @@ def best_of(fn: Callable[[], object], repeats: int) -> tuple[float, float, float
 
 def pad_points(prob: LevelProblem, P: int) -> LevelProblem:
     """The same problem with exactly P points (keypoints repeated cyclically)."""
-    idx = torch.arange(P) % prob.valid.shape[1]
+    idx = torch.arange(P, device=prob.valid.device) % prob.valid.shape[1]
     return LevelProblem(prob.p3D_body[:, idx], prob.valid[:, idx] | True, prob.f_grd[:, idx], prob.w_grd[:, idx],
                         prob.sat)
 
 
-def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, float, float]]:
+def bench_rig(model: PureACL, b: dict, repeats: int, sync: Callable[[], None] = _no_sync
+              ) -> dict[str, tuple[float, float, float]]:
     images, cams, Tc, sat_image, sat_cam, T_init = model._inputs(b)
     _, N, _, H, W = images.shape
     o = model.conf["optimizer"]
@@ -110,15 +118,15 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
     with torch.inference_mode():  # as `localize`
         grd, sat = model.extract(images, cams, Tc, sat_image, sat_cam, T_init)
         out["features (SAFCE, ground + satellite)"] = best_of(
-            lambda: model.extract(images, cams, Tc, sat_image, sat_cam, T_init), repeats)
+            lambda: model.extract(images, cams, Tc, sat_image, sat_cam, T_init), repeats, sync)
         out["features, satellite only"] = best_of(lambda: model.backbone(torch.cat(
-            [sat_image, sat_image], 1)), repeats)
+            [sat_image, sat_image], 1)), repeats, sync)
 
         def kp_fuse():
             _, kp = model.keypoints(grd, cams, Tc, (H, W))
             return fuse_levels(grd, kp, cams, Tc, (H, W), model.conf["fusion"]["mode"])
 
-        out["keypoints + fusion (VOKD)"] = best_of(kp_fuse, repeats)
+        out["keypoints + fusion (VOKD)"] = best_of(kp_fuse, repeats, sync)
         p3D, valid, fused = kp_fuse()
         problems = [LevelProblem(p3D, valid, g.f, g.V * g.O, make_sat_level(
             lv.feat, lv.V, lv.O, sat_cam.scale(lv.feat.shape[-1] / sat_image.shape[-1]), o["grad_mode"]))
@@ -133,39 +141,40 @@ def bench_rig(model: PureACL, b: dict, repeats: int) -> dict[str, tuple[float, f
             return T
 
         out[f"LM 3 x {o['iterations']} iterations, {int(valid.sum())} keypoints found"] = best_of(
-            lambda: lm(problems), repeats)
+            lambda: lm(problems), repeats, sync)
         P = model.conf["keypoints"]["num_per_camera"] * N
         padded = [pad_points(p, P) for p in problems]
-        out[f"LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(lambda: lm(padded), repeats)
+        out[f"LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(lambda: lm(padded), repeats, sync)
         st_torch = dataclasses.replace(st, backend="torch")
         out[f"PyTorch path: LM 3 x {o['iterations']} iterations, exactly {P} points"] = best_of(
-            lambda: lm(padded, st_torch), repeats)
+            lambda: lm(padded, st_torch), repeats, sync)
         out["whole frame (localize, early stop)"] = best_of(
             lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"], b["sat_camera"],
-                             b["T_init"]), repeats)
+                             b["T_init"]), repeats, sync)
         basin = model.conf["optimizer"]["basin"]
         n_poses = len(range(-round(basin["xy_m"] / basin["xy_step_m"]), round(basin["xy_m"] / basin["xy_step_m"]) + 1))
         n_poses = n_poses**2 * (2 * round(basin["yaw_deg"] / basin["yaw_step_deg"]) + 1)
         out[f"basin search (coarsest level, {n_poses} poses, {basin['max_points']} points)"] = best_of(
-            lambda: model.basin(problems[0], T_init.data, st), repeats)
-        out["PyTorch path: basin search"] = best_of(lambda: model.basin(problems[0], T_init.data, st_torch), repeats)
+            lambda: model.basin(problems[0], T_init.data, st), repeats, sync)
+        out["PyTorch path: basin search"] = best_of(lambda: model.basin(problems[0], T_init.data, st_torch), repeats,
+                                                    sync)
         enabled = basin["enabled"]
         basin["enabled"] = True
         try:
             out["whole frame with the basin search"] = best_of(
                 lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
-                                 b["sat_camera"], b["T_init"]), repeats)
+                                 b["sat_camera"], b["T_init"]), repeats, sync)
             if model.prior_free_satellite:   # one patch's features reused by later priors (FrameLocalizer)
                 levels = model.satellite_levels(sat_image, sat_cam, T_init)
                 out["whole frame with the basin search, satellite features reused"] = best_of(
                     lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
-                                     b["sat_camera"], b["T_init"], sat_levels=levels), repeats)
+                                     b["sat_camera"], b["T_init"], sat_levels=levels), repeats, sync)
         finally:
             basin["enabled"] = enabled
         if model.prior_free_satellite:
             out["whole frame (localize), satellite features reused"] = best_of(
                 lambda: localize(model, b["images"], b["cameras"], b["T_cam2body"], b["sat_image"],
-                                 b["sat_camera"], b["T_init"], sat_levels=levels), repeats)
+                                 b["sat_camera"], b["T_init"], sat_levels=levels), repeats, sync)
     return out
 
 
@@ -281,24 +290,32 @@ def main() -> None:
     which.add_argument("--shipped", action="store_true", help="time each rig with its shipped weights and settings "
                        "(pureacl_front.pt on the front camera, pureacl_surround.pt on the 4-camera rig): the default")
     which.add_argument("--default-config", action="store_true", help="time an untrained model of the default config")
+    ap.add_argument("--device", default="cpu", help="cpu or cuda (a GPU: the model and inputs moved there, each "
+                    "timing synchronised; the C++ kernels are CPU-only, so the LM runs the PyTorch path)")
     ap.add_argument("--no-tune-malloc", action="store_true",
                     help="leave glibc malloc as it is (pureacl.runtime.tune_malloc: what the pureacl commands set)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     malloc = {} if args.no_tune_malloc else (malloc_settings() if tune_malloc() else {})
     shipped = not (args.checkpoint or args.default_config)
+    device = torch.device(args.device)
+    sync = torch.cuda.synchronize if device.type == "cuda" else _no_sync
     built = {name: rig_model(args.checkpoint, name.split()[0] if shipped else None) for name in RIGS}
+    built = {name: (m.to(device), ck) for name, (m, ck) in built.items()}
     models = {name: m for name, (m, _) in built.items()}
     checkpoints = {name.split()[0]: ck for name, (_, ck) in built.items()}
     model = models[next(iter(RIGS))]
     with torch.inference_mode():  # builds the LM kernels on first use
-        kernels = lm_fast.kernels_for_maps(torch.zeros(1), model.conf["optimizer"]["backend"])
-    figures: dict = {"threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint,
+        kernels = lm_fast.kernels_for_maps(torch.zeros(1, device=device), model.conf["optimizer"]["backend"])
+    figures: dict = {"device": str(device), "device_name": torch.cuda.get_device_name(device) if device.type == "cuda"
+                     else platform.processor() or platform.machine(),
+                     "threads": args.threads, "torch": torch.__version__, "checkpoint": args.checkpoint,
                      "checkpoints": checkpoints,
                      "lm_backend": "cpp" if kernels is not None else "torch", "malloc": malloc}
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     load = os.getloadavg()[0]
-    lines = [f"- CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, "
+    lines = [f"- device: {figures['device_name']} ({device}); CPU: {platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} cores, torch {torch.__version__}, "
              f"{args.threads} thread(s), best / median of {args.repeats} repeats, best of {args.runs} runs, ms; "
              f"load average {load:.1f} at the start; glibc malloc "
              + (f"tuned ({malloc['mmap_mb']} MiB mmap / {malloc['trim_mb']} MiB trim threshold, "
@@ -308,7 +325,8 @@ def main() -> None:
              f"{figures['lm_backend']} (`optimizer.backend` / `$PUREACL_LM_BACKEND`; the 'PyTorch path' rows force "
              "`torch`)", ""]
     for name, (N, W, H) in RIGS.items():
-        runs = [bench_rig(models[name], make_inputs(N, W, H), args.repeats) for _ in range(args.runs)]
+        inputs = {k: v.to(device) for k, v in make_inputs(N, W, H).items()}
+        runs = [bench_rig(models[name], inputs, args.repeats, sync) for _ in range(args.runs)]
         res = {k: tuple(min(r[k][i] for r in runs) for i in range(3)) for k in runs[0]}
         figures[name.split()[0]] = json_figures(res)
         lines += [f"| {name} | best wall ms | median wall ms | best CPU ms |", "| --- | --- | --- | --- |"]
