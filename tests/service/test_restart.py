@@ -50,7 +50,10 @@ def test_kill9_and_resume(tmp_path, endpoint, client, drive1):
     conf_dict = {"zenoh": client_conf([endpoint], mode="peer", multicast_scouting=False),
                  "vehicles": {"car1": {"calibration": str(drive1 / "meta.json")}},
                  "localizer": {"kind": "oracle"}, "journal": {"path": str(tmp_path / "journal.sqlite")},
-                 "sync": {"odom_wait_s": 0.0}}
+                 # the default wait for odometry: with 0 a frame could be fused before an odometry message sent
+                 # ahead of it whose callback ran later (zenoh runs each subscriber's callbacks on its own thread),
+                 # which made the resumed run differ from the offline reference under load (1 failure in ~10 runs)
+                 "sync": {"odom_wait_s": 0.25}}
     cfg = tmp_path / "service.yaml"
     cfg.write_text(yaml.safe_dump(conf_dict))
     reference = process_drive(drive1, load_service_config(cfg), localizer_factory=localizer_factory)
