@@ -159,11 +159,8 @@ class UNet(nn.Module):
 def cat_inputs(parts: list[torch.Tensor]) -> torch.Tensor:
     """``torch.cat(parts, 1)`` of the U-Net's inputs ``[B, C_i, H, W]``; where the fused inference path will
     run (no gradients, a CPU, the kernels built) it is written channels-last, the layout that path reads."""
-    if not torch.is_grad_enabled() and parts[0].device.type == "cpu":
-        kernels = _glue_kernels(parts[0])
-        if kernels is not None:
-            return kernels.cat_channels_last(parts)
-    return torch.cat(parts, 1)
+    kernels = _glue_kernels(parts[0])
+    return torch.cat(parts, 1) if kernels is None else kernels.cat_channels_last(parts)
 
 
 def _glue_kernels(x: torch.Tensor):

@@ -18,6 +18,8 @@ from __future__ import annotations
 import torch
 
 from ..geometry import Camera, OrthoCamera, Pose2, Pose3, lift_to_ground, pixel_rays_body
+from . import lm_fast
+from .backbone import cat_inputs
 
 EPS = 1e-6
 
@@ -95,14 +97,9 @@ def satellite_input(sat_image: torch.Tensor, sat_camera: OrthoCamera, T_init: Po
     U-Net's input. Where the U-Net's fused inference path runs (no gradients, a CPU, the kernels built) it is
     computed in one pass into channels-last memory (``csrc/unet_kernels.cpp``), equal to float rounding."""
     size = tuple(sat_image.shape[-2:])
-    if not torch.is_grad_enabled() and sat_image.device.type == "cpu" and sat_image.dim() == 4:
-        from . import lm_fast
-
-        kernels = lm_fast.kernels_for_maps(sat_image, "auto")
-        if kernels is not None:
-            east, north, cos, sin = _satellite_axes(sat_camera, T_init, size)
-            return kernels.satellite_input(sat_image, east, north, torch.cat([cos, sin], -1), float(max_distance),
-                                           float(sat_height), EPS)
-    from .backbone import cat_inputs
-
+    kernels = lm_fast.kernels_for_maps(sat_image, "auto") if sat_image.dim() == 4 else None
+    if kernels is not None:
+        east, north, cos, sin = _satellite_axes(sat_camera, T_init, size)
+        return kernels.satellite_input(sat_image, east, north, torch.cat([cos, sin], -1), float(max_distance),
+                                       float(sat_height), EPS)
     return cat_inputs([sat_image, satellite_embedding(sat_camera, T_init, size, max_distance, sat_height)])

@@ -482,10 +482,42 @@ namespace {
 struct GridTables {
   int64_t W2 = 0, N2 = 0, W1 = 0;  // padded row length, padded pixel count, cells per row
   torch::Tensor dots;              // [P, N2] f_p . F(padded pixel)
+  const double* dots_p = nullptr;  // its data
   std::vector<double> cells;       // [(h + 1) W1, 16]: norms nw ne sw se, dots nw.ne nw.sw nw.se ne.sw ne.se sw.se,
                                    // weights nw ne sw se, 2 unused
   std::vector<double> ff;          // [P] |f_p|^2
+
+  // point p sampled in the cell whose north-west corner is padded pixel (col, row), at fractions (ax, ay):
+  // its weight (the weight channel times wg) and |F - f|^2
+  inline void sample(int64_t p, int64_t col, int64_t row, double ax, double ay, double wg, double& weight,
+                     double& rr) const {
+    const double a0 = (1.0 - ax) * (1.0 - ay), a1 = ax * (1.0 - ay), a2 = (1.0 - ax) * ay, a3 = ax * ay;
+    const double* r = cells.data() + (row * W1 + col) * 16;
+    weight = (a0 * r[10] + a1 * r[11] + a2 * r[12] + a3 * r[13]) * wg;
+    const double* dp = dots_p + p * N2 + row * W2 + col;
+    const double fF = a0 * dp[0] + a1 * dp[1] + a2 * dp[W2] + a3 * dp[W2 + 1];
+    const double FF = a0 * a0 * r[0] + a1 * a1 * r[1] + a2 * a2 * r[2] + a3 * a3 * r[3] +
+                      2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) + a2 * a3 * r[9]);
+    const double e = ff[p] - 2.0 * fF + FF;
+    rr = e > 0.0 ? e : 0.0;  // the expansion can round below zero
+  }
 };
+
+// rho[i] = the robust cost of squared residuals s[i] c^2 (s in units of c^2, the input precision), i < n;
+// the Cauchy cost's log1p vectorised over them (float for float maps, whose costs are float)
+template <typename scalar_t>
+void robust_costs(const Robust& rob, scalar_t* __restrict s, int64_t n, double* __restrict rho) {
+  if (rob.kind == 1) {  // Cauchy: c^2 log1p(s)
+#pragma omp simd
+    for (int64_t i = 0; i < n; ++i) s[i] = log1p_pos(s[i]);
+    for (int64_t i = 0; i < n; ++i) rho[i] = rob.c2 * static_cast<double>(s[i]);
+  } else {
+    for (int64_t i = 0; i < n; ++i) {
+      double drho;
+      rob.eval(static_cast<double>(s[i]) * rob.c2, rho[i], drho);
+    }
+  }
+}
 
 template <typename scalar_t>
 GridTables grid_tables(const View<scalar_t>& m) {
@@ -513,6 +545,7 @@ GridTables grid_tables(const View<scalar_t>& m) {
       t.ff[p] += fd[p * D + d] * fd[p * D + d];
     }
   t.dots = torch::mm(f_t, Fp_t.t()).contiguous();
+  t.dots_p = t.dots.data_ptr<double>();
   auto dot = [&](int64_t i, int64_t j) {
     const double *a = Fp + i * D, *b = Fp + j * D;
     double s = 0;
@@ -547,8 +580,7 @@ template <typename scalar_t>
 void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* poses, int64_t G, bool inside,
                     scalar_t* cost, int64_t* count) {
   const GridTables t = grid_tables(m);
-  const int64_t h = m.h, w = m.w, P = m.P, W2 = t.W2, N2 = t.N2, W1 = t.W1;
-  const double* dots = t.dots.data_ptr<double>();
+  const int64_t h = m.h, w = m.w, P = m.P;
   constexpr int64_t PB = 16;
   std::vector<double> cs(2 * G), acc(G, 0.0);
   std::vector<int64_t> cnt(G, 0);
@@ -556,16 +588,16 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
     cs[2 * g] = std::cos(static_cast<double>(poses[3 * g + 2]));
     cs[2 * g + 1] = std::sin(static_cast<double>(poses[3 * g + 2]));
   }
-  const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
+  const double inv_c2 = 1.0 / rob.c2;
   for (int64_t pb = 0; pb < P; pb += PB) {
     const int64_t pe = std::min(pb + PB, P);
     at::parallel_for(0, G, 64, [&](int64_t g0, int64_t g1) {
-      scalar_t rs[PB];  // the robust cost in the input precision (as its result)
-      double ws[PB];
+      scalar_t rs[PB];
+      double ws[PB], rho[PB];
       for (int64_t g = g0; g < g1; ++g) {
         const double c = cs[2 * g], sn = cs[2 * g + 1];
         const double tx = static_cast<double>(poses[3 * g]) - m.e0, ty = static_cast<double>(poses[3 * g + 1]) - m.n0;
-        int64_t k = 0, n = 0;
+        int64_t k = 0;
         for (int64_t p = pb; p < pe; ++p) {
           const double wg_p = m.wg[p];
           if (wg_p == 0.0) continue;
@@ -575,37 +607,17 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
           if (inside && !(u >= -0.5 && u <= w - 0.5 && v >= -0.5 && v <= h - 0.5)) continue;
           if (!(u > -1.0 && u < static_cast<double>(w) && v > -1.0 && v < static_cast<double>(h))) continue;
           const double fu = std::floor(u), fv = std::floor(v);
-          const int64_t x0 = static_cast<int64_t>(fu), y0 = static_cast<int64_t>(fv);
-          const double ax = u - fu, ay = v - fv;
-          const double a0 = (1.0 - ax) * (1.0 - ay), a1 = ax * (1.0 - ay), a2 = (1.0 - ax) * ay, a3 = ax * ay;
-          const double* r = t.cells.data() + ((y0 + 1) * W1 + x0 + 1) * 16;
-          const double wv = (a0 * r[10] + a1 * r[11] + a2 * r[12] + a3 * r[13]) * wg_p;
+          double wv, rr;
+          t.sample(p, static_cast<int64_t>(fu) + 1, static_cast<int64_t>(fv) + 1, u - fu, v - fv, wg_p, wv, rr);
           if (wv == 0.0) continue;
-          const double* dp = dots + p * N2 + (y0 + 1) * W2 + x0 + 1;
-          const double fF = a0 * dp[0] + a1 * dp[1] + a2 * dp[W2] + a3 * dp[W2 + 1];
-          const double FF = a0 * a0 * r[0] + a1 * a1 * r[1] + a2 * a2 * r[2] + a3 * a3 * r[3] +
-                            2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) +
-                                   a2 * a3 * r[9]);
-          const double rr = t.ff[p] - 2.0 * fF + FF;
-          rs[k] = static_cast<scalar_t>(rr > 0.0 ? rr * inv_c2 : 0.0);  // the expansion can round below zero
+          rs[k] = static_cast<scalar_t>(rr * inv_c2);
           ws[k++] = wv;
-          n += wv > 0.0;
         }
-        double sum = 0.0;
-        if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2)
-#pragma omp simd
-          for (int64_t i = 0; i < k; ++i) rs[i] = log1p_pos(rs[i]);
-          for (int64_t i = 0; i < k; ++i) sum += ws[i] * static_cast<double>(rs[i]);
-          sum *= c2;
-        } else {
-          for (int64_t i = 0; i < k; ++i) {
-            double rho, drho;
-            rob.eval(static_cast<double>(rs[i]) * c2, rho, drho);
-            sum += ws[i] * rho;
-          }
+        robust_costs(rob, rs, k, rho);
+        for (int64_t i = 0; i < k; ++i) {
+          acc[g] += ws[i] * rho[i];
+          cnt[g] += ws[i] > 0.0;
         }
-        acc[g] += sum;
-        cnt[g] += n;
       }
     });
   }
@@ -622,18 +634,23 @@ void grid_costs_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* 
 template <typename scalar_t>
 void grid_costs_product_one(const View<scalar_t>& m, const Robust& rob, const scalar_t* poses, int64_t nx, int64_t ny,
                             int64_t nk, bool inside, scalar_t* cost, int64_t* count) {
-  const GridTables t = grid_tables(m);
-  const int64_t h = m.h, w = m.w, P = m.P, W2 = t.W2, N2 = t.N2, W1 = t.W1, G = nx * ny * nk, S = nx * ny;
-  const double* dots = t.dots.data_ptr<double>();
+  const int64_t h = m.h, w = m.w, P = m.P, G = nx * ny * nk, S = nx * ny;
   std::vector<double> xs(nx), ys(ny), yaw(nk), acc(G, 0.0);
   std::vector<int64_t> cnt(G, 0);
   for (int64_t i = 0; i < nx; ++i) xs[i] = static_cast<double>(poses[3 * (i * ny * nk)]) - m.e0;
   for (int64_t j = 0; j < ny; ++j) ys[j] = static_cast<double>(poses[3 * (j * nk) + 1]) - m.n0;
   for (int64_t k = 0; k < nk; ++k) yaw[k] = static_cast<double>(poses[3 * k + 2]);
-  const double c2 = rob.c2, inv_c2 = 1.0 / rob.c2;
+  for (int64_t g = 0; g < G; ++g) {  // the poses must be the product grid the shape says
+    const int64_t i = g / (ny * nk), j = (g / nk) % ny, k = g % nk;
+    TORCH_CHECK(poses[3 * g] == poses[3 * (i * ny * nk)] && poses[3 * g + 1] == poses[3 * (j * nk) + 1] &&
+                    poses[3 * g + 2] == poses[3 * k + 2],
+                "grid_costs: the poses are not the product grid of the given shape");
+  }
+  const GridTables t = grid_tables(m);
+  const double inv_c2 = 1.0 / rob.c2;
   at::parallel_for(0, nk, 1, [&](int64_t k0, int64_t k1) {
-    std::vector<double> ax(nx), ay(ny), ws(S);
-    std::vector<scalar_t> rs(S);  // the robust cost in the input precision (as its result)
+    std::vector<double> ax(nx), ay(ny), ws(S), rho(S);
+    std::vector<scalar_t> rs(S);
     std::vector<int64_t> col(nx), row(ny), gi(S);
     for (int64_t k = k0; k < k1; ++k) {
       const double c = std::cos(yaw[k]), sn = std::sin(yaw[k]);
@@ -642,7 +659,7 @@ void grid_costs_product_one(const View<scalar_t>& m, const Robust& rob, const sc
         if (wg_p == 0.0) continue;
         const double p0 = m.p3D[3 * p], p1 = m.p3D[3 * p + 1];
         const double dE = c * p0 + sn * p1, dN = sn * p0 - c * p1;
-        for (int64_t i = 0; i < nx; ++i) {  // column (-1: no sample) and fraction of each x
+        for (int64_t i = 0; i < nx; ++i) {  // padded column (-1: no sample) and fraction of each x
           const double u = m.cu + (xs[i] + dE) * m.a;
           const bool ok = (!inside || (u >= -0.5 && u <= w - 0.5)) && u > -1.0 && u < static_cast<double>(w);
           const double fu = ok ? std::floor(u) : 0.0;
@@ -656,45 +673,23 @@ void grid_costs_product_one(const View<scalar_t>& m, const Robust& rob, const sc
           row[j] = ok ? static_cast<int64_t>(fv) + 1 : -1;
           ay[j] = v - fv;
         }
-        const double* dp0 = dots + p * N2;
-        const double ffp = t.ff[p];
         int64_t q = 0;
         for (int64_t i = 0; i < nx; ++i) {
           if (col[i] < 0) continue;
-          const double bx = ax[i];
           for (int64_t j = 0; j < ny; ++j) {
             if (row[j] < 0) continue;
-            const double by = ay[j];
-            const double a0 = (1.0 - bx) * (1.0 - by), a1 = bx * (1.0 - by), a2 = (1.0 - bx) * by, a3 = bx * by;
-            const double* r = t.cells.data() + (row[j] * W1 + col[i]) * 16;
-            const double wv = (a0 * r[10] + a1 * r[11] + a2 * r[12] + a3 * r[13]) * wg_p;
+            double wv, rr;
+            t.sample(p, col[i], row[j], ax[i], ay[j], wg_p, wv, rr);
             if (wv == 0.0) continue;
-            const double* dp = dp0 + row[j] * W2 + col[i];
-            const double fF = a0 * dp[0] + a1 * dp[1] + a2 * dp[W2] + a3 * dp[W2 + 1];
-            const double FF = a0 * a0 * r[0] + a1 * a1 * r[1] + a2 * a2 * r[2] + a3 * a3 * r[3] +
-                              2.0 * (a0 * (a1 * r[4] + a2 * r[5] + a3 * r[6]) + a1 * (a2 * r[7] + a3 * r[8]) +
-                                     a2 * a3 * r[9]);
-            const double rr = ffp - 2.0 * fF + FF;
-            rs[q] = static_cast<scalar_t>(rr > 0.0 ? rr * inv_c2 : 0.0);  // the expansion can round below zero
+            rs[q] = static_cast<scalar_t>(rr * inv_c2);
             ws[q] = wv;
             gi[q++] = (i * ny + j) * nk + k;
           }
         }
-        if (rob.kind == 1) {  // Cauchy: c^2 log1p(s / c^2), vectorised over the samples
-          scalar_t* __restrict rp = rs.data();
-#pragma omp simd
-          for (int64_t e = 0; e < q; ++e) rp[e] = log1p_pos(rp[e]);
-          for (int64_t e = 0; e < q; ++e) {
-            acc[gi[e]] += c2 * ws[e] * static_cast<double>(rs[e]);
-            cnt[gi[e]] += ws[e] > 0.0;
-          }
-        } else {
-          for (int64_t e = 0; e < q; ++e) {
-            double rho, drho;
-            rob.eval(static_cast<double>(rs[e]) * c2, rho, drho);
-            acc[gi[e]] += ws[e] * rho;
-            cnt[gi[e]] += ws[e] > 0.0;
-          }
+        robust_costs(rob, rs.data(), q, rho.data());
+        for (int64_t e = 0; e < q; ++e) {
+          acc[gi[e]] += ws[e] * rho[e];
+          cnt[gi[e]] += ws[e] > 0.0;
         }
       }
     }
@@ -722,13 +717,6 @@ std::vector<torch::Tensor> grid_costs(const torch::Tensor& maps, int64_t D, cons
   const int64_t G = poses.size(1);
   TORCH_CHECK(shape.empty() || (shape.size() == 3 && shape[0] * shape[1] * shape[2] == G),
               "grid_costs: shape (nx, ny, nyaw) with nx ny nyaw = G");
-  if (!shape.empty()) {  // the poses must be the product grid that the shape says
-    const auto P3 = poses.view({B, shape[0], shape[1], shape[2], 3});
-    TORCH_CHECK(P3.select(4, 0).eq(P3.select(4, 0).narrow(2, 0, 1).narrow(3, 0, 1)).all().item<bool>() &&
-                    P3.select(4, 1).eq(P3.select(4, 1).narrow(1, 0, 1).narrow(3, 0, 1)).all().item<bool>() &&
-                    P3.select(4, 2).eq(P3.select(4, 2).narrow(1, 0, 1).narrow(2, 0, 1)).all().item<bool>(),
-                "grid_costs: the poses are not the product grid of the given shape");
-  }
   auto cost = torch::zeros({B, G}, maps.options());
   auto count = torch::zeros({B, G}, torch::kLong);
   const Robust rob(robust, scale);

@@ -205,36 +205,21 @@ template <>
 inline void pixel_pair_product<40, float>(const float* __restrict x0, const float* __restrict x1,
                                           const float* __restrict Wt, int64_t C, int64_t, float* __restrict a0,
                                           float* __restrict a1) {
-  __m256 p0 = _mm256_setzero_ps(), p1 = p0, p2 = p0, p3 = p0, p4 = p0, q0 = p0, q1 = p0, q2 = p0, q3 = p0, q4 = p0;
+  __m256 p[5], q[5];
+  for (int o = 0; o < 5; ++o) p[o] = q[o] = _mm256_setzero_ps();
   for (int64_t c = 0; c < C; ++c) {
     const __m256 u = _mm256_broadcast_ss(x0 + c), v = _mm256_broadcast_ss(x1 + c);
     const float* w = Wt + c * 40;
-    __m256 w0 = _mm256_loadu_ps(w);
-    p0 = _mm256_fmadd_ps(u, w0, p0);
-    q0 = _mm256_fmadd_ps(v, w0, q0);
-    w0 = _mm256_loadu_ps(w + 8);
-    p1 = _mm256_fmadd_ps(u, w0, p1);
-    q1 = _mm256_fmadd_ps(v, w0, q1);
-    w0 = _mm256_loadu_ps(w + 16);
-    p2 = _mm256_fmadd_ps(u, w0, p2);
-    q2 = _mm256_fmadd_ps(v, w0, q2);
-    w0 = _mm256_loadu_ps(w + 24);
-    p3 = _mm256_fmadd_ps(u, w0, p3);
-    q3 = _mm256_fmadd_ps(v, w0, q3);
-    w0 = _mm256_loadu_ps(w + 32);
-    p4 = _mm256_fmadd_ps(u, w0, p4);
-    q4 = _mm256_fmadd_ps(v, w0, q4);
+    for (int o = 0; o < 5; ++o) {  // unrolled: the ten accumulators stay in registers
+      const __m256 wo = _mm256_loadu_ps(w + 8 * o);
+      p[o] = _mm256_fmadd_ps(u, wo, p[o]);
+      q[o] = _mm256_fmadd_ps(v, wo, q[o]);
+    }
   }
-  _mm256_storeu_ps(a0, p0);
-  _mm256_storeu_ps(a0 + 8, p1);
-  _mm256_storeu_ps(a0 + 16, p2);
-  _mm256_storeu_ps(a0 + 24, p3);
-  _mm256_storeu_ps(a0 + 32, p4);
-  _mm256_storeu_ps(a1, q0);
-  _mm256_storeu_ps(a1 + 8, q1);
-  _mm256_storeu_ps(a1 + 16, q2);
-  _mm256_storeu_ps(a1 + 24, q3);
-  _mm256_storeu_ps(a1 + 32, q4);
+  for (int o = 0; o < 5; ++o) {
+    _mm256_storeu_ps(a0 + 8 * o, p[o]);
+    _mm256_storeu_ps(a1 + 8 * o, q[o]);
+  }
 }
 #endif
 
