@@ -9,8 +9,12 @@ One run measures, in alternating rounds so that both see the same machine load:
   decodes them), its satellite patch already cut: the benchmark's whole-frame figure;
 - the patch cut alone (``SatellitePatches`` miss: the cost the service adds per frame);
 - the service: ``pureacl serve`` as a child process on a loopback zenoh router, the drive replayed in
-  lockstep; PureACL compute = ``pose_fused.timing_ms.localize`` (patch cut + model) and latency = image
-  published -> its fused pose received, for the frames that ran PureACL.
+  lockstep; PureACL compute = ``pose_fused.timing_ms.model`` (the call without its patch cut, as the
+  reference) beside ``timing_ms.localize`` (patch cut + model), and latency = image published -> its fused
+  pose received, for the frames that ran PureACL.
+
+The reference runs the uncertainty model the service ran for each frame (the tracking model where
+``quality.tracking_uncertainty`` says so, from a prior covariance inside its range).
 
 Targets (issue #16): service compute within 15 % of the reference, latency median <= reference + 20 ms.
 ``--write`` replaces the "## Service path" section of docs/BENCHMARKS.md.
@@ -77,7 +81,10 @@ def _drive() -> Path:
     return find_drive(data_dir() / "sim_front")
 
 
-def reference(conf: dict, drive: Path, inits: dict[float, list[float]], threads: int
+TRACKING_PRIOR_COV = np.diag([0.05, 0.05, 1e-4])  # inside every tracking model's range: its branch runs
+
+
+def reference(conf: dict, drive: Path, inits: dict[float, tuple[list[float], bool]], threads: int
               ) -> tuple[list[float], list[float]]:
     """(whole-frame ms with the patch cut beforehand, patch-cut ms) on the frames the service localized,
     from the very priors it used (``pose_visual.init``): the same inputs, the same LM iterations."""
@@ -94,21 +101,22 @@ def reference(conf: dict, drive: Path, inits: dict[float, list[float]], threads:
     whole, cut = [], []
     for e in evs:
         ims = camera_images(e, lim)
-        T = np.asarray(inits[e.stamp], float)
+        init, tracking = inits[e.stamp]
+        T = np.asarray(init, float)
         t0 = time.perf_counter()
         loc.frame.patches.patch(float(T[0]), float(T[1]))  # a miss: the cut the service makes per frame
         cut.append(1e3 * (time.perf_counter() - t0))
         t0 = time.perf_counter()
-        loc.localize(ims, T, e.stamp)  # the patch is cached now: the model's whole frame
+        loc.localize(ims, T, e.stamp, prior_cov=TRACKING_PRIOR_COV if tracking else None)  # the patch is cached
         whole.append(1e3 * (time.perf_counter() - t0))
     return whole[1:], cut[1:]  # the first frame warms up
 
 
 def service_round(drive: Path, frames: int, threads: int, tmp: Path
-                  ) -> tuple[list[float], list[float], dict[float, list[float]], float]:
-    """(PureACL ms in the service, latency ms image-in -> fused-out, PureACL's prior by stamp, median ms of
-    the whole camera-set processing (``status.compute_ms``: PureACL + fusion + journal)) for one lockstep
-    replay."""
+                  ) -> tuple[list[float], list[float], list[float], dict, float]:
+    """(PureACL ms in the service without the patch cut, the same with it, latency ms image-in -> fused-out,
+    PureACL's prior and whether it ran the tracking model by stamp, median ms of the whole camera-set
+    processing (``status.compute_ms``: PureACL + fusion + journal)) for one lockstep replay."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
     router = zenoh.open(make_zenoh_config(client_conf(listen=[ep], mode="router", multicast_scouting=False)))
@@ -130,17 +138,18 @@ def service_round(drive: Path, frames: int, threads: int, tmp: Path
                 PoseCollector(session, vehicle="car1", stream="pose/visual") as vis:
             st = replay_drive(drive, rate=0, session=session, lockstep=True, max_frames=frames, lockstep_timeout=300)
             col.wait(1, 10)
-        inits = {v["stamp"]: v["init"] for v in vis.poses}
+        inits = {v["stamp"]: (v["init"], bool(v["quality"].get("tracking_uncertainty", 0.0))) for v in vis.poses}
         status = query_json(session, "pureacl/v1/car1/status", "status", timeout=10)["vehicles"]["car1"]
         ran = [p for p in col.poses if p.get("timing_ms", {}).get("localize", 0) > 0 and p["stamp"] in st.publish_times]
         comp = [p["timing_ms"]["localize"] for p in ran]
+        model = [p["timing_ms"]["model"] for p in ran]
         lat = [1e3 * (p["_received"] - st.publish_times[p["stamp"]]) for p in ran]
     finally:
         proc.terminate()
         proc.wait(30)
         session.close()
         router.close()
-    return comp[1:], lat[1:], inits, status["compute_ms"]["median"]
+    return model[1:], comp[1:], lat[1:], inits, status["compute_ms"]["median"]
 
 
 def bench_model_frame(threads: int, tmp: Path) -> dict:
@@ -166,21 +175,23 @@ def main(argv: list[str] | None = None) -> int:
     conf = load_service_config(update={"vehicles": {"car1": {"calibration": str(drive / "meta.json")}},
                                        "localizer": {"threads": args.threads}})
     load0 = os.getloadavg()[0]
-    ref, cut, comp, lat, whole, bm = [], [], [], [], [], []
+    ref, cut, comp, call, lat, whole, bm = [], [], [], [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
-            s, lt, inits, wm = service_round(drive, args.frames, args.threads, Path(tmp))
+            s, sc, lt, inits, wm = service_round(drive, args.frames, args.threads, Path(tmp))
             whole.append(wm)
             bm.append(bench_model_frame(args.threads, Path(tmp))["frame_ms"])
             w, c = reference(conf, drive, inits, args.threads)
             ref += w
             cut += c
             comp += s
+            call += sc
             lat += lt
             print(f"round {r}: reference {statistics.median(w):.1f} ms, cut {statistics.median(c):.1f} ms, "
                   f"service PureACL {statistics.median(s):.1f} ms, latency {statistics.median(lt):.1f} ms "
                   f"(n={len(s)}), bench_model whole frame {bm[-1]:.1f} ms", flush=True)
     res = {"ref": statistics.median(ref), "cut": statistics.median(cut), "comp": statistics.median(comp),
+           "call": statistics.median(call),
            "lat": statistics.median(lat), "lat_p95": float(np.percentile(lat, 95)), "n": len(comp),
            "load0": load0, "load1": os.getloadavg()[0], "set": statistics.median(whole),
            "bm": statistics.median(bm)}
@@ -214,7 +225,8 @@ compares like with like). Simulator drive `{_drive().name}` (1 camera, 320x96 px
 | reference: `FrameLocalizer.localize` in this process on the service's frames and priors, patch already cut \
 | {res['ref']:.1f} | | |
 | patch cut alone (`XyzSource`, a cache miss) | {res['cut']:.1f} | | |
-| PureACL compute in the service (`timing_ms.localize`: cut + model) | {res['comp']:.1f} | <= {1.15 * res['ref']:.1f} \
+| PureACL call in the service, patch cut included (`timing_ms.localize`) | {res['call']:.1f} | | |
+| PureACL compute in the service, without the cut (`timing_ms.model`) | {res['comp']:.1f} | <= {1.15 * res['ref']:.1f} \
 (reference + 15 %) | {ok1} ({100 * (res['ratio'] - 1):+.0f} %); against bench_model: {ok3} \
 ({100 * (res['ratio_bm'] - 1):+.0f} %) |
 | whole camera set in the service (`status.compute_ms`: PureACL + fusion + journal) | {res['set']:.1f} | | |

@@ -1,7 +1,10 @@
 """Per-place medians of PureACL, IPM + NCC and the initial pose on a real-photo world split.
 
 ``.venv/bin/python -m benchmarks.per_place [--dataset data/photo_front2] [--split test1]
-[--checkpoint CKPT] [--json OUT]``
+[--checkpoint CKPT] [--json OUT] [--no-baseline] [model.key=value ...]``
+
+``model.*`` overrides switch inference options of the checkpoint (for a training checkpoint, the shipped
+settings: ``model.keypoints.num_per_camera=1024 model.optimizer.basin.enabled=false``).
 
 Each frame's place is its drive's ``logs/<drive>/meta.json`` town, named by ``sim_config.yaml``
 ``photo.places``. PureACL, IPM + NCC (its defaults) and the prior run through ``pureacl eval``'s own
@@ -25,15 +28,17 @@ from pureacl.train.evaluate import initial_results, run_baseline, run_model
 from pureacl.train.studies import DEFAULT_EVAL_CONF, checkpoint_for, eval_dataset, load_for_eval
 
 
-def per_place(root: str | Path, split: str, checkpoint: str | None = None) -> dict[str, dict[str, dict]]:
+def per_place(root: str | Path, split: str, checkpoint: str | None = None, model_override: dict | None = None,
+              baseline: bool = True) -> dict[str, dict[str, dict]]:
     """{place: {method: {frames, lateral_median, lateral_r1, longitudinal_median, longitudinal_r1, yaw_median}}}."""
     root = Path(root)
     places = yaml.safe_load((root / "sim_config.yaml").read_text())["photo"]["places"]
-    model, extra = load_for_eval(checkpoint_for(checkpoint, "front"))
+    model, extra = load_for_eval(checkpoint_for(checkpoint, "front"), model_override)
     ds = eval_dataset(root, "kitti", split, extra, DEFAULT_EVAL_CONF)
     res = run_model(model, ds, progress=False)
-    methods = {"PureACL": res, "IPM + NCC": run_baseline(baseline_fn(), ds, progress=False),
-               "initial pose": initial_results(res)}
+    methods = {"PureACL": res, "initial pose": initial_results(res)}
+    if baseline:
+        methods["IPM + NCC"] = run_baseline(baseline_fn(), ds, progress=False)
     drives = [name.split("/")[1] for name in res.names]      # names: <date>/<drive>/<frame>.png
     town = {d: int(json.loads((root / "logs" / d / "meta.json").read_text())["town"]) for d in set(drives)}
     place = np.array([places[town[d]] for d in drives])
@@ -56,9 +61,12 @@ def main() -> None:
     ap.add_argument("--split", default="test1")
     ap.add_argument("--checkpoint", default=None, help="default: the shipped front weights")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--no-baseline", action="store_true", help="skip IPM + NCC")
+    ap.add_argument("overrides", nargs="*", help="model.key=value inference overrides")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    res = per_place(args.dataset, args.split, args.checkpoint)
+    res = per_place(args.dataset, args.split, args.checkpoint, model_overrides(args.overrides),
+                    not args.no_baseline)
     print("| place | method | frames | lateral | <= 1 m | longitudinal | <= 1 m | yaw |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for place, methods in res.items():
@@ -67,6 +75,21 @@ def main() -> None:
                   f"{r['longitudinal_median']:.2f} m | {100 * r['longitudinal_r1']:.0f} % | {r['yaw_median']:.2f} |")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
+
+
+def model_overrides(items: list[str]) -> dict:
+    """``model.a.b=v`` items as a nested dict under the model conf (values parsed as YAML)."""
+    out: dict = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.startswith("model."):
+            raise SystemExit(f"per_place: expected model.key=value, got {item!r}")
+        *path, last = key.split(".")[1:]
+        node = out
+        for k in path:
+            node = node.setdefault(k, {})
+        node[last] = yaml.safe_load(value)
+    return out
 
 
 if __name__ == "__main__":

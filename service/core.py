@@ -267,7 +267,9 @@ class VehicleProcessor:
         self.counters["frames"] += 1
         self._count_decisions()
         fused = self._fused_output(key, stamp) or self._provisional_output(key, stamp)
-        fused.body["timing_ms"] = {"localize": self.last_localize_ms}
+        stages = getattr(visual, "timing_ms", None) or {}
+        fused.body["timing_ms"] = {"localize": self.last_localize_ms,
+                                   **{k: float(stages[k]) for k in ("patch", "model") if k in stages}}
         if self._claim(fused):
             outs.append(fused)
         self._snapshot()

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -66,7 +67,9 @@ class FrameFix:
     ``quality`` floats (``cost``, ``num_points``, ``iterations``); ``result`` the full
     :class:`LocalizationResult` (with diagnostics when asked for) and the tensors it was run on;
     ``cov_inlier_map`` [3, 3] map axes or None: where the uncertainty model is a mixture (an outlier term),
-    the covariance of its inlier component (weight ``quality["inlier_prob"]``; ``cov_map`` is the mixture's).
+    the covariance of its inlier component (weight ``quality["inlier_prob"]``; ``cov_map`` is the mixture's);
+    ``timing_ms`` wall time of the call's stages: ``patch`` (cutting the satellite patch, 0 when reused) and
+    ``model`` (everything else: input tensors, PureACL, the uncertainty model).
     """
 
     pose: np.ndarray
@@ -76,6 +79,7 @@ class FrameFix:
     result: LocalizationResult | None = None
     inputs: dict[str, Any] | None = None
     cov_inlier_map: np.ndarray | None = None
+    timing_ms: dict[str, float] = field(default_factory=dict)
 
 
 class TileMap(Protocol):
@@ -207,10 +211,13 @@ class FrameLocalizer:
         Raises:
             pureacl.data.tiles.MapCoverageError: the satellite map does not cover the patch.
         """
+        t0 = time.perf_counter()
         T_init = np.asarray(T_init, dtype=np.float64).reshape(3)
         ims, cams = self.image_tensor(images)
         T0 = Pose2(torch.as_tensor(T_init, dtype=torch.float32).to(self.device))
+        t_patch = time.perf_counter()
         sat_t, sat_cam, levels = self._satellite(float(T_init[0]), float(T_init[1]), T0)
+        t_patch = time.perf_counter() - t_patch
         res = localize(self.model, ims, cams, self.T_cam2body, sat_t, sat_cam, T0, diagnostics=diagnostics,
                        sat_levels=levels, tracking=self.model.tracking_applies(prior_cov))
         pose = res.pose.data[0].detach().double().cpu().numpy()
@@ -224,8 +231,10 @@ class FrameLocalizer:
         inputs = {"images": ims, "sat_image": sat_t, "sat_camera": sat_cam} if diagnostics else None
         c_in = res.quality.get("cov_inlier")
         c_in = None if c_in is None else c_in[0].detach().double().cpu().numpy()
+        t_all = time.perf_counter() - t0
         return FrameFix(pose, 0.5 * (cov + cov.T), converged, q, res if diagnostics else None, inputs,
-                        None if c_in is None else 0.5 * (c_in + c_in.T))
+                        None if c_in is None else 0.5 * (c_in + c_in.T),
+                        {"patch": 1e3 * t_patch, "model": 1e3 * (t_all - t_patch)})
 
     def _satellite(self, e: float, n: float, T0: Pose2) -> tuple[torch.Tensor, OrthoCamera, list | None]:
         """The patch [3, S, S], its OrthoCamera and, when reused (``sat_reuse_m``), its feature levels."""

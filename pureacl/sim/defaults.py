@@ -171,6 +171,11 @@ class PhotoConf:
     mpp: float = 0.125  # ground raster resolution (m/px)
     margin_m: float = 10.0  # world beyond the image footprint (smoothly filled)
     patch_half_m: float = 48.2  # 256 px x 0.32 m / 2 + the largest initial offset (5 m, 5 m): 40.96 + 7.07
+    # untraced drive lines per training place, drawn at random where the patch fits (any ground, not only
+    # streets; docs/TRAINING.md "Round 12"); never on the test places. A place without a traced GeoJSON
+    # then uses these alone
+    virtual_roads: int = 0
+    virtual_road_m: list[float] = list_field(40.0, 100.0)  # length range of one such line (m)
     objects: PhotoObjectsConf = field(default_factory=PhotoObjectsConf)
     appearance: PhotoAppearanceConf = field(default_factory=PhotoAppearanceConf)
     camera: PhotoCameraConf = field(default_factory=PhotoCameraConf)

@@ -66,6 +66,47 @@ def load_centre_lines(path: str | Path, origin) -> list[dict]:
     return out
 
 
+def virtual_centre_lines(rng: np.random.Generator, room: Callable[[np.ndarray], np.ndarray], size_m: float,
+                         count: int, length_m: tuple[float, float], lane_w: float = 3.0) -> list[dict]:
+    """``count`` untraced one-lane centre lines, gently curved, wherever the drivable region has room.
+
+    Each line grows both ways from a random start with a random heading (a heading random walk of
+    2 deg per metre) until it reaches its drawn length or comes within ``lane_w + 1.5`` m of the
+    drivable region's edge; lines shorter than ``length_m[0]`` are dropped.
+
+    Args:
+        room: ENU points [K, 2] -> [K] metres to the edge of the drivable region (0 outside).
+        size_m: side of the square world, centred on the ENU origin.
+    Returns:
+        dicts as :func:`load_centre_lines` gives (``pts [K, 2]`` at 1-m spacing, ``lanes``, ``lane_w``, ``id``).
+    """
+    need = lane_w + 1.5
+    half = size_m / 2
+    out: list[dict] = []
+    for _ in range(40 * count):
+        if len(out) >= count:
+            break
+        p0 = rng.uniform(-half, half, 2)
+        if room(p0[None])[0] < need + 1.0:
+            continue
+        target = rng.uniform(*length_m)
+        heading = rng.uniform(-np.pi, np.pi)
+        sides = []
+        for h0 in (heading, heading + np.pi):  # grow forwards, then backwards
+            pts, h = [p0], h0
+            while len(pts) < target / 2:
+                h += rng.normal(0.0, np.radians(2.0))
+                q = pts[-1] + np.array([np.cos(h), np.sin(h)])
+                if room(q[None])[0] < need:
+                    break
+                pts.append(q)
+            sides.append(np.array(pts))
+        pts = np.concatenate([sides[1][::-1], sides[0][1:]])
+        if len(pts) - 1 >= length_m[0]:
+            out.append({"pts": resample(pts, 1.0), "lanes": 1, "lane_w": float(lane_w), "id": f"virtual-{len(out)}"})
+    return out
+
+
 def split_at_junctions(lines: list[dict], snap_m: float = 2.0) -> list[dict]:
     """Split every line where another line ends on its interior (a T-junction), within ``snap_m``."""
     out = [dict(ln) for ln in lines]
@@ -326,14 +367,14 @@ class PhotoAssets(TownAssets):
         self.raster: PhotoRaster = to_town_grid(src, float(pc["mpp"]), float(pc["margin_m"]), multiple=4)
         self.origin = self.raster.origin
         check_tile_covers_patch(conf, self.origin.lat, self.place)
+        self.drivable = drivable(self.raster.valid, self.raster.mpp, float(pc["patch_half_m"]))
+        self._room = cv2.distanceTransform(self.drivable.astype(np.uint8), cv2.DIST_L2, 5) * self.raster.mpp
         rng = np.random.default_rng([self.seed, 7919])
-        net = build_network(load_centre_lines(roads_path(self.place, pc["roads_dir"]), self.origin))
+        net = build_network(self._centre_lines(pc))
         static, slots, paths = furnish(rng, net, self.raster.size_m, pc["objects"])
         n = self.raster.valid.shape[0]
         self.town = Town(self.seed, self.raster.size_m, self.raster.mpp, np.zeros((n, n), np.uint8), {}, net,
                          static, slots, paths)
-        self.drivable = drivable(self.raster.valid, self.raster.mpp, float(pc["patch_half_m"]))
-        self._room = cv2.distanceTransform(self.drivable.astype(np.uint8), cv2.DIST_L2, 5) * self.raster.mpp
         self.ego_roads = clip_network(net, lambda pts, road: self.room(pts) >= road.width / 2 + 1.0)
         if not self.ego_roads.roads:
             raise ValueError(f"photo place {self.place}: no road stretch where the satellite patch fits the "
@@ -341,6 +382,20 @@ class PhotoAssets(TownAssets):
         self.veg = vegetation_weight(self.raster.rgb)
         self.scenes: dict = {}
         self._sat = None
+
+    def _centre_lines(self, pc: dict) -> list[dict]:
+        """The place's traced centre lines, plus ``photo.virtual_roads`` random ones on a training place."""
+        path = roads_path(self.place, pc["roads_dir"])
+        n_virtual = 0 if self.place in pc["test_places"] else int(pc["virtual_roads"])
+        if not path.exists() and n_virtual == 0:
+            raise FileNotFoundError(f"photo place {self.place}: no centre lines at {path}; trace them or set "
+                                    "photo.virtual_roads > 0 (training places only)")
+        lines = load_centre_lines(path, self.origin) if path.exists() else []
+        if n_virtual:
+            rng = np.random.default_rng([self.seed, 7927])
+            lines += virtual_centre_lines(rng, self.room, self.raster.size_m, n_virtual,
+                                          tuple(pc["virtual_road_m"]))
+        return lines
 
     def room(self, pts: np.ndarray) -> np.ndarray:
         """[K] metres from ENU points [K, 2] to the edge of the drivable region (0 outside)."""

@@ -93,3 +93,18 @@ def test_shipped_prior_free_weights_and_the_service_setting():
     assert load_service_config(overrides=["localizer.sat_reuse_m=4"])["localizer"]["sat_reuse_m"] == 4.0
     with pytest.raises(ConfigError, match="sat_reuse_m"):
         load_service_config(overrides=["localizer.sat_reuse_m=-1"])
+
+
+def test_a_fix_times_its_patch_cut_apart_from_the_model():
+    import time
+
+    class _SlowPatches(_Patches):
+        def patch(self, e, n):
+            time.sleep(0.05)
+            return super().patch(e, n)
+
+    loc = FrameLocalizer(_model("none"), _rig(), _SlowPatches(), sat_reuse_m=3.0)
+    first = loc.localize(_image(), np.array([0.0, 0.0, 0.1]))
+    assert first.timing_ms["patch"] >= 50.0 and 0.0 < first.timing_ms["model"]
+    reused = loc.localize(_image(), np.array([1.0, 0.0, 0.1]))       # no cut: the patch is reused
+    assert reused.timing_ms["patch"] < 50.0 and reused.timing_ms["model"] > 0.0

@@ -75,7 +75,9 @@ def test_real_kitti_frames_on_a_geotiff_map_give_fused_and_visual_poses(tmp_path
         assert visual.wait(1, timeout=10), "PureACL never ran"
     got = {p["stamp"]: p for p in fused.poses}
     assert set(stamps) <= set(got)
-    assert not got[stamps[-1]]["initializing"] and got[stamps[-1]]["timing_ms"]["localize"] > 0
+    timing = got[stamps[-1]]["timing_ms"]
+    assert not got[stamps[-1]]["initializing"] and timing["localize"] > 0
+    assert timing["patch"] > 0 and timing["model"] > 0 and timing["patch"] + timing["model"] <= timing["localize"]
     v = visual.poses[-1]
     assert np.isfinite([v["x"], v["y"], v["yaw"]]).all() and np.asarray(v["cov"]).shape == (3, 3)
     assert abs(v["x"] - 15.0) < 10 and abs(v["y"]) < 10  # near the prior (the map is not KITTI's street)

@@ -25,6 +25,7 @@ from pureacl.sim.photo_world import (
     check_photo_conf,
     clip_network,
     load_centre_lines,
+    virtual_centre_lines,
 )
 from pureacl.sim.raycast import GroundRenderer
 from pureacl.sim.render import Scene
@@ -92,6 +93,31 @@ def test_drives_stay_where_the_perturbed_patch_is_valid(synth):
         for x, y in zip(st["x"], st["y"]):
             (u0, v0), (u1, v1) = np.round(r.enu_to_px(np.array([[x - half, y + half], [x + half, y - half]])))
             assert u0 >= 0 and v0 >= 0 and r.valid[int(v0):int(v1) + 1, int(u0):int(u1) + 1].all()
+
+
+def test_virtual_lines_stay_inside_the_drivable_region():
+    rng = np.random.default_rng(0)
+    room = lambda p: np.clip(30.0 - np.abs(p).max(1), 0.0, None)  # noqa: E731  (a 60-m drivable square)
+    lines = virtual_centre_lines(rng, room, 200.0, 5, (20.0, 50.0), lane_w=3.0)
+    assert len(lines) == 5
+    for ln in lines:
+        steps = np.linalg.norm(np.diff(ln["pts"], axis=0), axis=1)
+        assert 20.0 - 1.0 <= steps.sum() <= 50.0 + 1.0 and np.allclose(steps, 1.0, atol=0.05)
+        assert (room(ln["pts"]) >= 3.0 + 1.5 - 1e-9).all()
+    assert virtual_centre_lines(rng, lambda p: np.zeros(len(p)), 200.0, 3, (20.0, 50.0)) == []  # no room: none
+
+
+def test_a_place_without_traced_roads_drives_on_virtual_lines_and_a_test_place_never_does(synth, tmp_path):
+    conf, _ = synth
+    conf = merge_strict(copy.deepcopy(conf), {"photo": {"roads_dir": str(tmp_path), "virtual_roads": 4}})
+    a = make_assets(conf, 0)
+    assert a.ego_roads.roads and all(r.lanes == 1 for r in a.town.roads.roads)
+    spec = plan_drives(conf)[0]
+    st = a.motion(spec).at(np.arange(spec.frames) / conf["drive"]["rate_hz"])
+    assert (a.room(np.stack([st["x"], st["y"]], 1)) > 0.25).all()
+    held_out = merge_strict(copy.deepcopy(conf), {"photo": {"test_places": ["synth"]}})
+    with pytest.raises(FileNotFoundError, match="virtual_roads"):
+        make_assets(held_out, 0)
 
 
 def test_occluder_masks_match_rendered_occluders(synth, tmp_path):
@@ -204,7 +230,7 @@ def test_tile_must_hold_the_perturbed_patch_at_the_place_latitude():
 def test_sim_photo_configs_fit_every_place():
     from pureacl.sim.photo_world import check_tile_covers_patch
 
-    for name in ("sim_photo", "sim_photo_surround"):
+    for name in ("sim_photo", "sim_photo_surround", "sim_photo_more"):
         conf = load_config(DEFAULT_CONF, name)
         check_photo_conf(conf)
         for place in conf["photo"]["places"]:
