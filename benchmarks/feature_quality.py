@@ -105,12 +105,16 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--split", default="test2")
     ap.add_argument("--max-frames", type=int, default=100)
     ap.add_argument("--json", default=None)
-    ap.add_argument("overrides", nargs="*", help="model.key=value overrides (e.g. model.keypoints.patch_size=4)")
-    args = ap.parse_args(argv)
+    ap.add_argument("overrides", nargs="*", help="model.key=value and data.key=value overrides (e.g. "
+                    "model.keypoints.patch_size=4 data.truth=map)")
+    args = ap.parse_intermixed_args(argv)
     torch.set_num_threads(1)
     over = parse_overrides(args.overrides)
+    unknown = sorted(set(over) - {"model", "data"})
+    if unknown:
+        ap.error(f"overrides must start with model. or data., got {unknown}")
     model, extra = load_for_eval(args.checkpoint, over.get("model", {}))
-    data = {"masks": True} if args.layout == "kitti" else {}
+    data = {**({"masks": True} if args.layout == "kitti" else {}), **over.get("data", {})}
     ds = eval_dataset(args.dataset, args.layout, args.split, extra, DEFAULT_EVAL_CONF, overrides=data)
     ds = frame_subset(ds, args.max_frames)
     rows = [frame_stats(model, collate([ds[i]])) for i in tqdm(range(len(ds)), desc="feature quality")]
