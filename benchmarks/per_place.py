@@ -23,6 +23,7 @@ import numpy as np
 import torch
 import yaml
 
+from pureacl.config import ConfigError, parse_overrides
 from pureacl.train.baseline import baseline_fn
 from pureacl.train.evaluate import initial_results, run_baseline, run_model
 from pureacl.train.studies import DEFAULT_EVAL_CONF, checkpoint_for, eval_dataset, load_for_eval
@@ -78,18 +79,14 @@ def main() -> None:
 
 
 def model_overrides(items: list[str]) -> dict:
-    """``model.a.b=v`` items as a nested dict under the model conf (values parsed as YAML)."""
-    out: dict = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.startswith("model."):
-            raise SystemExit(f"per_place: expected model.key=value, got {item!r}")
-        *path, last = key.split(".")[1:]
-        node = out
-        for k in path:
-            node = node.setdefault(k, {})
-        node[last] = yaml.safe_load(value)
-    return out
+    """``model.a.b=v`` items as the nested model conf override (:func:`pureacl.config.parse_overrides`)."""
+    try:
+        over = parse_overrides(items)
+    except ConfigError as err:
+        raise SystemExit(f"per_place: expected model.key=value: {err}") from None
+    if set(over) - {"model"} or not all(isinstance(v, dict) for v in over.values()):
+        raise SystemExit(f"per_place: expected model.key=value, got {items}")
+    return over.get("model", {})
 
 
 if __name__ == "__main__":
